@@ -1,0 +1,274 @@
+"""TD3 agent pieces (SPEC §5, Table 4), in the spirit of TorchRL's ``sota-implementations/td3``.
+
+- :func:`make_actor`: deterministic policy ``observation -> action`` (MLP, tanh-bounded);
+- :func:`make_qvalue` / :func:`make_critics`: ``(observation, action) -> state_action_value``;
+- :func:`make_exploration_policy`: actor + Gaussian noise with ``σ2 · 0.9^(t/5000)``;
+- :func:`make_td3_loss`: :class:`~torchrl.objectives.TD3Loss` (twin critics, target policy
+  smoothing) reading ``("next", "terminal")`` as its terminal flag, with a TD(0) estimator that
+  discounts each sample by ``γ^steps_to_next_obs`` (the n-step count written by
+  :mod:`deepsea_rl.replay`);
+- :func:`make_target_updater`, :func:`make_optimizers`, :func:`update_step`.
+
+After :func:`make_td3_loss` the loss owns the parameters: the actor module shares its
+parameters with ``loss.actor_network_params`` (so the collector's policy sees every update),
+while the critics' parameters are stacked into ``loss.qvalue_network_params``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.data import Bounded
+from torchrl.modules import MLP, AdditiveGaussianModule, ValueOperator
+from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
+
+__all__ = [
+    "ExponentialGaussianModule",
+    "exploration_sigma",
+    "make_action_spec",
+    "make_actor",
+    "make_critics",
+    "make_exploration_policy",
+    "make_optimizers",
+    "make_qvalue",
+    "make_target_updater",
+    "make_td3_loss",
+    "update_step",
+]
+
+OBS_DIM = 12
+ACTION_DIM = 4
+HIDDEN = (256, 256)
+
+
+def make_action_spec(
+    action_dim: int = ACTION_DIM, action_low: float = -1.0, action_high: float = 1.0
+) -> Bounded:
+    """Box action spec ``[action_low, action_high]^action_dim`` (float32)."""
+    return Bounded(low=action_low, high=action_high, shape=(action_dim,), dtype=torch.float32)
+
+
+class _ScaledTanh(nn.Module):
+    """``tanh`` mapped affinely onto ``[low, high]`` (plain ``tanh`` for ``[-1, 1]``)."""
+
+    def __init__(self, low: float, high: float) -> None:
+        super().__init__()
+        if not low < high:
+            raise ValueError(f"action_low must be < action_high, got {low}, {high}")
+        self.scale = (high - low) / 2.0
+        self.offset = (high + low) / 2.0
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = torch.tanh(x)
+        if self.scale == 1.0 and self.offset == 0.0:
+            return y
+        return self.offset + self.scale * y
+
+    def extra_repr(self) -> str:
+        return f"low={self.offset - self.scale}, high={self.offset + self.scale}"
+
+
+def make_actor(
+    obs_dim: int = OBS_DIM,
+    action_dim: int = ACTION_DIM,
+    hidden: Sequence[int] = HIDDEN,
+    action_low: float = -1.0,
+    action_high: float = 1.0,
+) -> TensorDictModule:
+    """Deterministic actor: ReLU MLP, tanh output scaled to the action bounds."""
+    net = nn.Sequential(
+        MLP(
+            in_features=obs_dim,
+            out_features=action_dim,
+            num_cells=list(hidden),
+            activation_class=nn.ReLU,
+        ),
+        _ScaledTanh(action_low, action_high),
+    )
+    return TensorDictModule(net, in_keys=["observation"], out_keys=["action"])
+
+
+def make_qvalue(
+    obs_dim: int = OBS_DIM, action_dim: int = ACTION_DIM, hidden: Sequence[int] = HIDDEN
+) -> ValueOperator:
+    """Critic ``Q(s, a)``: ReLU MLP on ``cat(observation, action)`` -> ``state_action_value``."""
+    net = MLP(
+        in_features=obs_dim + action_dim,
+        out_features=1,
+        num_cells=list(hidden),
+        activation_class=nn.ReLU,
+    )
+    return ValueOperator(net, in_keys=["observation", "action"], out_keys=["state_action_value"])
+
+
+def make_critics(
+    obs_dim: int = OBS_DIM,
+    action_dim: int = ACTION_DIM,
+    hidden: Sequence[int] = HIDDEN,
+    num_critics: int = 2,
+) -> list[ValueOperator]:
+    """``num_critics`` independently initialised critics (TD3's twin Q networks)."""
+    return [make_qvalue(obs_dim, action_dim, hidden) for _ in range(num_critics)]
+
+
+def exploration_sigma(
+    t: int | float, sigma0: float = 0.1, base: float = 0.9, every: float = 5000
+) -> float:
+    """Exploration noise std after ``t`` env steps: ``sigma0 · base^(t / every)`` (Table 4)."""
+    return sigma0 * base ** (t / every)
+
+
+class ExponentialGaussianModule(AdditiveGaussianModule):
+    """Additive Gaussian exploration noise with ``σ(t) = σ0 · base^(t / every)``.
+
+    ``t`` counts environment steps (frames) and advances with :meth:`step`; it is a buffer,
+    so it is saved with ``state_dict``. Noise is only added under the RANDOM exploration
+    type (the collector's default) and actions are projected back into the spec's box.
+    """
+
+    def __init__(
+        self,
+        spec: Bounded,
+        sigma_init: float = 0.1,
+        decay_base: float = 0.9,
+        decay_every: float = 5000,
+        *,
+        action_key: str = "action",
+    ) -> None:
+        if sigma_init < 0 or not 0.0 < decay_base <= 1.0 or decay_every <= 0:
+            raise ValueError(
+                f"bad exploration schedule: sigma_init={sigma_init}, decay_base={decay_base}, "
+                f"decay_every={decay_every}"
+            )
+        super().__init__(spec, sigma_init=float(sigma_init), sigma_end=0.0, action_key=action_key)
+        self.decay_base = float(decay_base)
+        self.decay_every = float(decay_every)
+        self.register_buffer("env_steps", torch.zeros((), dtype=torch.int64))
+
+    def step(self, frames: int = 1) -> None:
+        """Advance the schedule by ``frames`` environment steps (no host sync)."""
+        self.env_steps.add_(frames)
+        self._refresh_sigma()
+
+    def set_env_steps(self, t: int) -> None:
+        """Jump the schedule to ``t`` environment steps (e.g. when resuming)."""
+        self.env_steps.fill_(t)
+        self._refresh_sigma()
+
+    def _refresh_sigma(self) -> None:
+        exponent = self.env_steps.to(torch.float64) / self.decay_every
+        sigma = self.sigma_init.to(torch.float64) * torch.pow(self.decay_base, exponent)
+        self.sigma.copy_(sigma)
+
+
+def make_exploration_policy(
+    actor: TensorDictModule,
+    sigma_init: float = 0.1,
+    decay_base: float = 0.9,
+    decay_every: float = 5000,
+    action_dim: int = ACTION_DIM,
+    action_low: float = -1.0,
+    action_high: float = 1.0,
+) -> TensorDictSequential:
+    """``actor`` followed by :class:`ExponentialGaussianModule` (index 1 of the result).
+
+    Call ``policy[1].step(frames)`` once per collector batch with its number of env frames.
+    """
+    spec = make_action_spec(action_dim, action_low, action_high)
+    noise = ExponentialGaussianModule(spec, sigma_init, decay_base, decay_every)
+    return TensorDictSequential(actor, noise)
+
+
+def make_td3_loss(
+    actor: TensorDictModule,
+    qvalue: TensorDictModule | Sequence[TensorDictModule],
+    gamma: float,
+    policy_noise: float = 0.2,
+    noise_clip: float = 0.5,
+    action_low: float = -1.0,
+    action_high: float = 1.0,
+    loss_function: str = "l2",
+    terminal_key: str = "terminal",
+) -> TD3Loss:
+    """TD3 loss with twin critics reading ``("next", terminal_key)`` for the bootstrap mask.
+
+    ``qvalue`` is either two critics (see :func:`make_critics`, their params get stacked) or a
+    single critic (TorchRL then resamples the second copy). The TD(0) target is
+    ``r + γ^k · (1 − terminal) · min_i Q'_i(s', clip(π'(s') + clip(ε, ±c), low, high))`` with
+    ``k = batch["steps_to_next_obs"]`` (1 when absent).
+    """
+    if not 0.0 < gamma <= 1.0:
+        raise ValueError(f"gamma must be in (0, 1], got {gamma}")
+    loss = TD3Loss(
+        actor_network=actor,
+        qvalue_network=list(qvalue) if isinstance(qvalue, Sequence) else qvalue,
+        bounds=(action_low, action_high),
+        num_qvalue_nets=2,
+        policy_noise=policy_noise,
+        noise_clip=noise_clip,
+        loss_function=loss_function,
+        delay_actor=True,
+        delay_qvalue=True,
+    )
+    loss.set_keys(
+        action="action",
+        state_action_value="state_action_value",
+        reward="reward",
+        done="done",
+        terminated=terminal_key,
+    )
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
+    # TD0Estimator raises gamma to this per-sample power (the n-step count k).
+    loss.value_estimator.set_keys(steps_to_next_obs="steps_to_next_obs")
+    return loss
+
+
+def make_target_updater(loss: TD3Loss, tau: float = 0.0005) -> SoftUpdate:
+    """Polyak updater ``θ' ← (1 − τ)·θ' + τ·θ`` for the target actor and critics."""
+    return SoftUpdate(loss, tau=tau)
+
+
+def make_optimizers(
+    loss: TD3Loss, actor_lr: float = 1e-4, critic_lr: float = 1e-4
+) -> tuple[torch.optim.Adam, torch.optim.Adam]:
+    """``(actor_optimizer, critic_optimizer)``: Adam over the loss's actor / critic params."""
+    actor_params = [p for p in loss.actor_network_params.values(True, True) if p.requires_grad]
+    critic_params = [p for p in loss.qvalue_network_params.values(True, True) if p.requires_grad]
+    return (
+        torch.optim.Adam(actor_params, lr=actor_lr),
+        torch.optim.Adam(critic_params, lr=critic_lr),
+    )
+
+
+def update_step(
+    loss: TD3Loss,
+    batch: TensorDictBase,
+    actor_optimizer: torch.optim.Optimizer,
+    critic_optimizer: torch.optim.Optimizer,
+    target_updater: SoftUpdate,
+    update_index: int,
+    policy_delay: int = 2,
+) -> dict[str, torch.Tensor]:
+    """One TD3 update: a critic step; every ``policy_delay``-th call an actor + target step.
+
+    ``update_index`` is the number of earlier calls (0-based), so the actor moves on calls
+    ``policy_delay - 1, 2·policy_delay - 1, …`` as in Fujimoto et al. Returns detached loss
+    tensors (no host sync); ``"loss_actor"`` only when the actor was updated.
+    """
+    loss_qvalue, _ = loss.value_loss(batch)
+    critic_optimizer.zero_grad(set_to_none=True)
+    loss_qvalue.backward()
+    critic_optimizer.step()
+    out = {"loss_qvalue": loss_qvalue.detach()}
+    if (update_index + 1) % policy_delay == 0:
+        loss_actor, _ = loss.actor_loss(batch)
+        actor_optimizer.zero_grad(set_to_none=True)
+        loss_actor.backward()
+        actor_optimizer.step()
+        target_updater.step()
+        out["loss_actor"] = loss_actor.detach()
+    return out

@@ -1,0 +1,386 @@
+"""``MiningEnv``: the batched TorchRL environment of the path-following + obstacle-avoidance task.
+
+Hundreds or thousands of episodes step in parallel as one ``[num_envs]`` batch on the torch
+physics core of :mod:`deepsea_rl.dynamics`. Observation (Eq. 9), action (Eq. 10), reward and
+episode end (Eqs. 11-15) follow SPEC §2-§3; see ``docs/ARCHITECTURE.md`` for every key.
+
+Episode end: goal and collision set ``terminated``; the step budget sets ``truncated`` (never
+``terminated``). ``terminal`` is what a value target must treat as terminal: ``terminated``, plus
+the timeout when ``EnvConfig.timeout_is_terminal`` (the paper's choice, Eq. 18).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from deepsea_rl.config import EnvConfig
+from deepsea_rl.dynamics import (
+    DynamicsParams,
+    PhysicsConstants,
+    RobotState,
+    control_step,
+    draw_step_noise,
+)
+from deepsea_rl.observation import (
+    build_observation,
+    nearest_obstacle,
+    relative_bearing,
+    sensor_noise,
+)
+from deepsea_rl.rewards import step_reward
+from deepsea_rl.scenarios import KIND_IDS, Layout, sample_layouts
+
+__all__ = ["MiningEnv", "make_env"]
+
+REWARD_TERMS = ("r_tf", "r_v", "r_oa", "r_slip")
+EVENTS = ("goal", "collision", "timeout")
+
+
+class MiningEnv(EnvBase):
+    """Batched deep-sea mining robot environment (``batch_size = [num_envs]``).
+
+    Args:
+        config: an :class:`EnvConfig` (or a mapping of its fields); defaults = SPEC.
+        seed: seeds the environment's ``torch.Generator`` (layouts, noise, xi, resistance).
+        device: torch device of all tensors.
+        fixed_layout: if given, env ``i`` always resets to row ``i`` of this layout (used by the
+            evaluation protocols); its batch size must equal ``config.num_envs``.
+        compile: wrap the physics control step in ``torch.compile``.
+    """
+
+    _batch_locked = True
+
+    def __init__(
+        self,
+        config: EnvConfig | dict | None = None,
+        *,
+        seed: int | None = 0,
+        device: torch.device | str = "cpu",
+        fixed_layout: Layout | None = None,
+        compile: bool = False,
+    ) -> None:
+        if config is None:
+            config = EnvConfig()
+        elif not isinstance(config, EnvConfig):
+            config = EnvConfig.from_dict(config)
+        self.config = config
+        n = config.num_envs
+        super().__init__(device=device, batch_size=torch.Size([n]))
+        if fixed_layout is not None:
+            if fixed_layout.batch_size[0] != n:
+                raise ValueError(
+                    f"fixed_layout has {fixed_layout.batch_size[0]} rows but num_envs={n}"
+                )
+            fixed_layout = fixed_layout.to(self.device)
+        self._fixed_layout = fixed_layout
+        self.params = DynamicsParams(robot=config.robot, soil=config.soil)
+        self.constants = PhysicsConstants.from_params(self.params)
+        self._physics: Callable[..., RobotState] = control_step
+        if compile:
+            self._physics = torch.compile(control_step, dynamic=False)
+        robot = config.robot
+        self._collision_radius = robot.effective_radius
+        self._safety_radius = robot.effective_radius + robot.safety_distance
+        self._generator = torch.Generator(device=self.device)
+        self._make_specs()
+        self._allocate_state()
+        self.set_seed(0 if seed is None else seed)
+
+    # ------------------------------------------------------------------ specs and state
+    def _make_specs(self) -> None:
+        b = self.batch_size
+        f32 = torch.float32
+
+        def unb(*shape: int, dtype: torch.dtype = f32) -> Unbounded:
+            return Unbounded(shape=(*b, *shape), dtype=dtype, device=self.device)
+
+        def flag() -> Categorical:
+            return Categorical(2, shape=(*b, 1), dtype=torch.bool, device=self.device)
+
+        self.action_spec = Bounded(-1.0, 1.0, shape=(*b, 4), dtype=f32, device=self.device)
+        self.observation_spec = Composite(
+            observation=Bounded(-1.0, 1.0, shape=(*b, 12), dtype=f32, device=self.device),
+            pose=unb(3),
+            speed=unb(1),
+            yaw_rate=unb(1),
+            wheel_speed=unb(4),
+            slip=Bounded(-1.0, 1.0, shape=(*b, 4), dtype=f32, device=self.device),
+            target=unb(2),
+            target_distance=unb(1),
+            obstacle_distance=unb(1),
+            step_count=unb(1, dtype=torch.int64),
+            waypoint_index=unb(1, dtype=torch.int64),
+            scenario=unb(1, dtype=torch.int64),
+            terminal=flag(),
+            reward_terms=Composite({k: unb(1) for k in REWARD_TERMS}, shape=b, device=self.device),
+            events=Composite({k: flag() for k in EVENTS}, shape=b, device=self.device),
+            shape=b,
+            device=self.device,
+        )
+        self.reward_spec = unb(1)
+        self.done_spec = Composite(
+            done=flag(), terminated=flag(), truncated=flag(), shape=b, device=self.device
+        )
+
+    def _allocate_state(self) -> None:
+        n, dev = self.batch_size[0], self.device
+        k = (
+            self._fixed_layout.obstacles.shape[1]
+            if self._fixed_layout is not None
+            else self.config.scenarios.num_obstacles
+        )
+        p = self._fixed_layout.waypoints.shape[1] if self._fixed_layout is not None else 1
+        zeros = torch.zeros(n, device=dev)
+        self._robot = RobotState(
+            zeros.clone(),
+            zeros.clone(),
+            zeros.clone(),
+            zeros.clone(),
+            zeros.clone(),
+            torch.zeros(n, 4, device=dev),
+            torch.zeros(n, 4, device=dev),
+        )
+        self._layout = Layout(
+            start=torch.zeros(n, 3, device=dev),
+            waypoints=torch.zeros(n, p, 2, device=dev),
+            num_waypoints=torch.ones(n, dtype=torch.int64, device=dev),
+            obstacles=torch.zeros(n, k, 3, device=dev),
+            obstacle_mask=torch.zeros(n, k, dtype=torch.bool, device=dev),
+            max_steps=torch.full((n,), self.config.max_steps, dtype=torch.int64, device=dev),
+            kind=torch.zeros(n, dtype=torch.int64, device=dev),
+            batch_size=[n],
+        )
+        self._waypoint = torch.zeros(n, dtype=torch.int64, device=dev)
+        self._steps = torch.zeros(n, dtype=torch.int64, device=dev)
+        self._f_rand = zeros.clone()
+        self._observation = torch.zeros(n, 12, device=dev)
+        self._rows = torch.arange(n, device=dev)
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._generator.manual_seed(int(seed) if seed is not None else 0)
+
+    # ------------------------------------------------------------------ public helpers
+    @property
+    def layout(self) -> Layout:
+        """The current episodes' layouts (a view of the env state; do not modify)."""
+        return self._layout
+
+    @property
+    def robot_state(self) -> RobotState:
+        """The current true robot state."""
+        return self._robot
+
+    # ------------------------------------------------------------------ core
+    def _current_target(self) -> torch.Tensor:
+        return self._layout.waypoints[self._rows, self._waypoint]
+
+    def _observe(self, robot: RobotState, acc_x: torch.Tensor, acc_w: torch.Tensor) -> torch.Tensor:
+        """Noisy observation (Eqs. 5-9) of the current state."""
+        n = robot.x.shape[0]
+        k = self._layout.obstacles.shape[1]
+        pos = torch.stack((robot.x, robot.y), dim=-1)
+        target = self._current_target()
+        obs_xy = self._layout.obstacles[..., :2]
+        noise_cfg = self.config.noise
+        if noise_cfg.enabled and noise_cfg.mu > 0:
+            noise = sensor_noise((n, 2 + 2 + 2 * k), noise_cfg.mu, self._generator, self.device)
+            pos = pos + noise[:, 0:2]
+            target = target + noise[:, 2:4]
+            obs_xy = obs_xy + noise[:, 4:].view(n, k, 2)
+        d_rt, phi_rt = relative_bearing(pos, robot.heading, target)
+        d_ro, phi_ro, _ = nearest_obstacle(
+            pos,
+            robot.heading,
+            obs_xy,
+            self._layout.obstacles[..., 2],
+            self._layout.obstacle_mask,
+            self.config.detection_radius,
+        )
+        hb = self.constants.half_gauge
+        v_left = robot.speed - robot.yaw_rate * hb
+        v_right = robot.speed + robot.yaw_rate * hb
+        return build_observation(
+            d_rt, d_ro, phi_rt, phi_ro, v_left, v_right, acc_x, acc_w, robot.slip
+        )
+
+    def _true_geometry(self, robot: RobotState) -> tuple[torch.Tensor, ...]:
+        """True (D_RT, φ_RT, D_RO) to the current target and nearest obstacle."""
+        pos = torch.stack((robot.x, robot.y), dim=-1)
+        d_rt, phi_rt = relative_bearing(pos, robot.heading, self._current_target())
+        d_ro, _, _ = nearest_obstacle(
+            pos,
+            robot.heading,
+            self._layout.obstacles[..., :2],
+            self._layout.obstacles[..., 2],
+            self._layout.obstacle_mask,
+            self.config.detection_radius,
+        )
+        return d_rt, phi_rt, d_ro
+
+    def _info(
+        self,
+        robot: RobotState,
+        d_rt: torch.Tensor,
+        d_ro: torch.Tensor,
+        terms: dict,
+        events: dict,
+        terminal: torch.Tensor,
+    ) -> dict:
+        col = lambda t: t.unsqueeze(-1)  # noqa: E731
+        return {
+            "pose": torch.stack((robot.x, robot.y, robot.heading), dim=-1),
+            "speed": col(robot.speed),
+            "yaw_rate": col(robot.yaw_rate),
+            "wheel_speed": robot.wheel_speed,
+            "slip": robot.slip,
+            "target": self._current_target(),
+            "target_distance": col(d_rt),
+            "obstacle_distance": col(d_ro),
+            "step_count": col(self._steps),
+            "waypoint_index": col(self._waypoint),
+            "scenario": col(self._layout.kind),
+            "terminal": col(terminal),
+            "reward_terms": TensorDict({k: col(terms[k]) for k in REWARD_TERMS}, self.batch_size),
+            "events": TensorDict({k: col(events[k]) for k in EVENTS}, self.batch_size),
+        }
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action")
+        if not bool(torch.isfinite(action).all()):
+            bad = action[~torch.isfinite(action)].flatten()[:4].tolist()
+            raise ValueError(
+                f"MiningEnv.step got a non-finite action (values {bad}); actions "
+                "must be finite numbers in [-1, 1]"
+            )
+        a = action.to(self._robot.x.dtype).clamp(-1.0, 1.0)
+        wheel_cmd = self.config.robot.wheel_speed_max * (a + 1.0) * 0.5
+        n = self.batch_size[0]
+        xi, resistance = draw_step_noise(
+            n, self.params, self._f_rand, self._generator, device=self.device
+        )
+        prev = self._robot
+        robot = self._physics(prev, wheel_cmd, xi, resistance, self.constants)
+        self._robot = robot
+        tc = self.constants.control_dt
+        acc_x = (robot.speed - prev.speed) / tc
+        acc_w = (robot.yaw_rate - prev.yaw_rate) / tc
+        self._steps = self._steps + 1
+
+        d_rt, phi_rt, d_ro = self._true_geometry(robot)
+        final = self._waypoint >= self._layout.num_waypoints - 1
+        timeout = self._steps >= self._layout.max_steps
+        out = step_reward(
+            phi_rt,
+            d_rt,
+            d_ro,
+            robot.speed,
+            robot.slip,
+            timeout,
+            final,
+            self.config.reward,
+            self._collision_radius,
+            self._safety_radius,
+        )
+        reached = (d_rt <= self.config.reward.goal_radius) & ~final & ~timeout
+        terminated = out["goal"] | out["collision"]
+        terminal = terminated | (timeout & self.config.timeout_is_terminal)
+        info = self._info(robot, d_rt, d_ro, out, out, terminal)
+        self._waypoint = self._waypoint + reached.long()
+        obs = self._observe(robot, acc_x, acc_w)
+        self._observation = obs
+        col = lambda t: t.unsqueeze(-1)  # noqa: E731
+        return TensorDict(
+            {
+                "observation": obs,
+                "reward": col(out["reward"]),
+                "done": col(terminated | timeout),
+                "terminated": col(terminated),
+                "truncated": col(timeout),
+                **info,
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        n = self.batch_size[0]
+        mask = tensordict.get("_reset", None) if tensordict is not None else None
+        mask = (
+            torch.ones(n, dtype=torch.bool, device=self.device)
+            if mask is None
+            else (mask.reshape(n).to(torch.bool))
+        )
+        count = int(mask.sum())
+        if count:
+            if self._fixed_layout is not None:
+                new = self._fixed_layout[mask]
+            else:
+                new = sample_layouts(
+                    self.config.scenario,
+                    count,
+                    self._generator,
+                    self.config.scenarios,
+                    self.config.robot,
+                    self.config.max_steps,
+                    self.device,
+                )
+            self._layout[mask] = new
+            f_rand = torch.rand(n, generator=self._generator, device=self.device)
+            f_rand = f_rand * self.config.soil.random_resistance_max
+            self._f_rand = torch.where(mask, f_rand, self._f_rand)
+            start = self._layout.start
+            m4 = mask.unsqueeze(-1)
+            r = self._robot
+            self._robot = RobotState(
+                torch.where(mask, start[:, 0], r.x),
+                torch.where(mask, start[:, 1], r.y),
+                torch.where(mask, start[:, 2], r.heading),
+                torch.where(mask, 0.0, r.speed),
+                torch.where(mask, 0.0, r.yaw_rate),
+                torch.where(m4, 0.0, r.wheel_speed),
+                torch.where(m4, 0.0, r.slip),
+            )
+            self._steps = torch.where(mask, 0, self._steps)
+            self._waypoint = torch.where(mask, 0, self._waypoint)
+            zeros = torch.zeros(n, device=self.device)
+            obs = self._observe(self._robot, zeros, zeros)
+            self._observation = torch.where(m4, obs, self._observation)
+        robot = self._robot
+        d_rt, _, d_ro = self._true_geometry(robot)
+        zeros = torch.zeros(n, device=self.device)
+        false = torch.zeros(n, dtype=torch.bool, device=self.device)
+        terms = {k: zeros for k in REWARD_TERMS}
+        events = {k: false for k in EVENTS}
+        info = self._info(robot, d_rt, d_ro, terms, events, false)
+        flag = false.unsqueeze(-1)
+        return TensorDict(
+            {
+                "observation": self._observation,
+                "done": flag,
+                "terminated": flag.clone(),
+                "truncated": flag.clone(),
+                **info,
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+
+def make_env(
+    scenario: str = "dte",
+    num_envs: int = 64,
+    seed: int = 0,
+    device: str = "cpu",
+    **config_overrides,
+) -> MiningEnv:
+    """Convenience factory: ``make_env("ope", num_envs=256, noise={"mu": 0.0})``."""
+    cfg = EnvConfig.from_dict({"scenario": scenario, "num_envs": num_envs, **config_overrides})
+    return MiningEnv(cfg, seed=seed, device=device)
+
+
+KIND_NAMES = {v: k for k, v in KIND_IDS.items()}

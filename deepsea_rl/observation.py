@@ -1,0 +1,129 @@
+"""Pure functions for the relative quantities (Eqs. 6-8) and the 12-value observation (Eq. 9)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+__all__ = [
+    "OBSERVATION_NAMES",
+    "wrap_angle",
+    "relative_bearing",
+    "nearest_obstacle",
+    "build_observation",
+    "sensor_noise",
+]
+
+OBSERVATION_NAMES = (
+    "D_RT",
+    "D_RO",
+    "phi_RT",
+    "phi_RO",
+    "V_L",
+    "V_R",
+    "A_x",
+    "A_omega",
+    "slip_L1",
+    "slip_L2",
+    "slip_R1",
+    "slip_R2",
+)
+
+
+def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
+    """Wrap into [-π, π]: ``a - 2π round(a / 2π)`` (Eq. 8)."""
+    return angle - 2.0 * math.pi * torch.round(angle / (2.0 * math.pi))
+
+
+def relative_bearing(
+    robot_xy: torch.Tensor, heading: torch.Tensor, point_xy: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Distance (m) and angle ``wrap(ψ - atan2(Δy, Δx))`` (rad) from the robot to points.
+
+    ``robot_xy`` [B, 2], ``heading`` [B], ``point_xy`` [B, 2] or [B, N, 2] (then outputs [B, N]).
+    """
+    if point_xy.ndim == robot_xy.ndim + 1:
+        robot_xy, heading = robot_xy.unsqueeze(-2), heading.unsqueeze(-1)
+    delta = point_xy - robot_xy
+    dist = delta.norm(dim=-1)
+    angle = wrap_angle(heading - torch.atan2(delta[..., 1], delta[..., 0]))
+    return dist, angle
+
+
+def nearest_obstacle(
+    robot_xy: torch.Tensor,
+    heading: torch.Tensor,
+    obstacles_xy: torch.Tensor,
+    radius: torch.Tensor,
+    mask: torch.Tensor,
+    detection_radius: float,
+    none_angle: float = math.pi / 2,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Nearest obstacle by surface distance within ``detection_radius`` (Eqs. 6-7, §2.2.2).
+
+    Returns ``(D_RO [B], φ_RO [B], index [B])``; where no valid obstacle has a surface distance
+    below ``detection_radius``, ``D_RO = detection_radius``, ``φ_RO = none_angle`` and index -1.
+    """
+    batch = robot_xy.shape[0]
+    if obstacles_xy.shape[-2] == 0:
+        full = torch.full((batch,), detection_radius, dtype=robot_xy.dtype, device=robot_xy.device)
+        return (
+            full,
+            torch.full_like(full, none_angle),
+            torch.full((batch,), -1, dtype=torch.int64, device=robot_xy.device),
+        )
+    dist, angle = relative_bearing(robot_xy, heading, obstacles_xy)
+    surface = torch.where(mask, dist - radius, math.inf)
+    d_min, idx = surface.min(dim=-1)
+    detected = d_min < detection_radius
+    phi = angle.gather(-1, idx.unsqueeze(-1)).squeeze(-1)
+    d_ro = torch.where(detected, d_min, detection_radius)
+    phi = torch.where(detected, phi, none_angle)
+    return d_ro, phi, torch.where(detected, idx, -1)
+
+
+def build_observation(
+    d_rt: torch.Tensor,
+    d_ro: torch.Tensor,
+    phi_rt: torch.Tensor,
+    phi_ro: torch.Tensor,
+    v_left: torch.Tensor,
+    v_right: torch.Tensor,
+    acc_x: torch.Tensor,
+    acc_w: torch.Tensor,
+    slip: torch.Tensor,
+) -> torch.Tensor:
+    """Stack and normalise Eq. 9 into [B, 12], every entry clipped to [-1, 1]."""
+    obs = torch.cat(
+        (
+            torch.stack(
+                (
+                    d_rt / 50.0 - 1.0,
+                    d_ro / 15.0 - 1.0,
+                    phi_rt / math.pi,
+                    phi_ro / math.pi,
+                    v_left / 0.5 - 1.0,
+                    v_right / 0.5 - 1.0,
+                    (acc_x + 0.4) / 4.8,
+                    acc_w / 2.2,
+                ),
+                dim=-1,
+            ),
+            slip,
+        ),
+        dim=-1,
+    )
+    return obs.clamp(-1.0, 1.0)
+
+
+def sensor_noise(
+    shape: tuple[int, ...],
+    mu: float,
+    generator: torch.Generator | None,
+    device=None,
+    dtype: torch.dtype = torch.float32,
+) -> torch.Tensor:
+    """Eq. 5 noise ``μ · clip(N(0, 1), -1, 1)`` of the given shape (m)."""
+    z = torch.randn(shape, generator=generator, device=device, dtype=dtype)
+    return mu * z.clamp(-1.0, 1.0)

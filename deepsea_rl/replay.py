@@ -1,0 +1,179 @@
+"""Replay buffer with the Dynamic Multi-Step Update (DMSU) n-step transform (SPEC §5).
+
+The collector hands batches of shape ``[num_envs, T]`` (time last). On ``extend`` the
+buffer runs TorchRL's :class:`~torchrl.envs.transforms.MultiStepTransform` on them (it
+keeps the last ``n`` steps of every env across calls, so a window may span two
+consecutive collector batches) and stores the result flattened to ``[num_envs * T']``.
+
+What one stored transition ``t`` holds (Eqs. 17–18), with ``k`` the steps summed:
+
+- ``("next", "reward")`` = ``Σ_{j<k} γ^j r_{t+j}``, the window cut after the first ``done``
+  (``k = n`` when no episode end falls inside the window);
+- ``("next", "observation")``, ``("next", "terminal")``, ``("next", "terminated")``,
+  ``("next", "truncated")`` and every info entry come from step ``t + k - 1`` (window end);
+- ``("next", "done")`` stays the one of step ``t`` (it only cuts windows);
+- ``"steps_to_next_obs"`` = ``k``; the TD3 loss's TD(0) estimator reads it and bootstraps
+  with ``γ^k · (1 − terminal) · min_i Q'_i``: no bootstrap after a termination, ``γ^k``
+  after a truncation, plain one-step TD3 when ``n = 1``.
+
+TorchRL 0.15 pitfall: with its default ``done_keys`` (``done``, ``truncated``,
+``terminated``) the transform leaves ``terminated`` at the window *start*, so a
+termination inside the window is bootstrapped through. ``done_keys=["done"]`` gathers every
+flag but ``done`` at the window end. ``tests/test_nstep.py`` pins both behaviours.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import NestedKey, TensorDictBase
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import RandomSampler
+from torchrl.envs.transforms import MultiStepTransform
+
+__all__ = [
+    "DMSUTransform",
+    "compute_td_target",
+    "make_nstep_transform",
+    "make_replay_buffer",
+    "nstep_targets_reference",
+]
+
+#: Key that cuts n-step windows (the episode ended, for any reason).
+DONE_KEY = "done"
+#: Key the value target treats as terminal (ARCHITECTURE.md).
+TERMINAL_KEY = "terminal"
+
+
+class DMSUTransform(MultiStepTransform):
+    """``MultiStepTransform`` configured for DMSU whose output is flattened for a 1-D storage.
+
+    Windows are cut at ``("next", done_key)``; only that key is left at the window start,
+    so ``("next", terminal_key)`` is read at the window end. The transform's own
+    ``"nonterminal"`` entry (``k > 1``, not a terminal flag) is dropped to avoid confusion.
+    """
+
+    def __init__(
+        self,
+        n_steps: int,
+        gamma: float,
+        *,
+        done_key: NestedKey = DONE_KEY,
+        terminal_key: NestedKey = TERMINAL_KEY,
+        reward_key: NestedKey = "reward",
+    ) -> None:
+        super().__init__(
+            n_steps,
+            gamma,
+            reward_keys=[reward_key],
+            done_key=done_key,
+            done_keys=[done_key],
+        )
+        self.terminal_key = terminal_key
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase | None:
+        if tensordict.ndim != 2:
+            raise ValueError(
+                f"expected a collector batch of shape [num_envs, T], got {tuple(tensordict.shape)}"
+            )
+        if ("next", self.terminal_key) not in tensordict.keys(True):
+            # Without it the TD(0) estimator silently falls back to ``done`` (window start).
+            raise KeyError(f"collector batch lacks ('next', {self.terminal_key!r})")
+        out = super()._inv_call(tensordict)
+        if out is None:  # not yet more than n steps per env seen
+            return None
+        return out.exclude("nonterminal").reshape(-1)
+
+    def _append_tensordict(self, data: TensorDictBase) -> TensorDictBase:
+        total = super()._append_tensordict(data)
+        # Own the rolling window's memory: a collector may refill its output in place.
+        self._buffer = self._buffer.clone()
+        return total
+
+    def reset_window(self) -> None:
+        """Forget the rolling window (call when the envs were reset outside the collector)."""
+        self._buffer = None
+
+
+def make_nstep_transform(nstep: int, gamma: float) -> DMSUTransform:
+    """Return the write-side n-step transform used by :func:`make_replay_buffer`."""
+    if not 0.0 < gamma <= 1.0:
+        raise ValueError(f"gamma must be in (0, 1], got {gamma}")
+    return DMSUTransform(nstep, gamma)
+
+
+def make_replay_buffer(
+    capacity: int,
+    batch_size: int,
+    nstep: int,
+    gamma: float,
+    num_envs: int,
+    device: str | torch.device = "cpu",
+    seed: int | None = None,
+) -> TensorDictReplayBuffer:
+    """Uniform replay buffer whose ``extend`` takes ``[num_envs, T]`` collector batches.
+
+    Storage holds ``capacity`` single transitions (already n-step aggregated). ``nstep = 1``
+    stores plain one-step transitions with ``steps_to_next_obs = 1``. Each env's last
+    ``nstep`` steps are held back until the next ``extend`` completes their windows.
+    """
+    if capacity < 1 or batch_size < 1 or num_envs < 1:
+        raise ValueError(
+            f"capacity, batch_size and num_envs must be >= 1, got {capacity}, {batch_size}, "
+            f"{num_envs}"
+        )
+    generator = None
+    if seed is not None:
+        generator = torch.Generator()
+        generator.manual_seed(seed)
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(capacity, device=device),
+        sampler=RandomSampler(),
+        batch_size=batch_size,
+        transform=make_nstep_transform(nstep, gamma),
+        generator=generator,
+    )
+
+
+def compute_td_target(loss_module: torch.nn.Module, batch: TensorDictBase) -> torch.Tensor:
+    """TD target ``y`` (shape ``[B]``) exactly as the TD3 loss computes it for ``batch``.
+
+    Runs the loss's own ``value_loss`` (target actor + smoothing noise, twin target critics,
+    TD(0) estimator) on a shallow copy; with ``policy_noise = 0`` the result is deterministic.
+    """
+    with torch.no_grad():
+        _, metadata = loss_module.value_loss(batch.clone(False))
+    return metadata["target_value"]
+
+
+def nstep_targets_reference(
+    rewards: Sequence[float],
+    terminal: Sequence[bool],
+    done: Sequence[bool],
+    next_values: Sequence[float],
+    gamma: float,
+    n: int,
+) -> list[float | None]:
+    """Eqs. 17–18 by plain loops for one env's trajectory of ``T`` steps.
+
+    ``next_values[t]`` is the bootstrap value of step ``t``'s next observation
+    (``min_i Q'_i(s_{t+1}, π'(s_{t+1}))``). Returns one target per step; ``None`` where the
+    window runs past the data without reaching an episode end.
+    """
+    T = len(rewards)
+    targets: list[float | None] = []
+    for t in range(T):
+        total = 0.0
+        target: float | None = None
+        for j in range(n):
+            s = t + j
+            if s >= T:
+                break
+            total += gamma**j * float(rewards[s])
+            if done[s] or j == n - 1:
+                bootstrap = 0.0 if terminal[s] else gamma ** (j + 1) * float(next_values[s])
+                target = total + bootstrap
+                break
+        targets.append(target)
+    return targets

@@ -1,0 +1,372 @@
+"""Batched scenario generation (SPEC §4 and the test layouts of §6).
+
+A :class:`Layout` row holds everything that defines one episode: start pose, waypoint targets,
+obstacles (with a validity mask so layouts of different obstacle counts share one tensor) and the
+step budget. All sampling is batched in torch and driven by a ``torch.Generator``.
+
+Frames: the world frame has the origin at the nominal start; angles are radians internally and
+degrees in :class:`~deepsea_rl.config.ScenarioConfig`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import tensorclass
+
+from deepsea_rl.config import SCENARIOS, RobotParams, ScenarioConfig
+
+__all__ = [
+    "KIND_IDS",
+    "Layout",
+    "endpoint_clearance",
+    "sample_layouts",
+    "sample_directional_layouts",
+    "path_layouts",
+    "path_waypoints",
+    "blocks_segment",
+]
+
+KIND_IDS = {"free": 0, "roe": 1, "ope": 2, "path": 3}
+
+
+@tensorclass
+class Layout:
+    """A batch of episode layouts (leading dim = batch).
+
+    Fields: ``start`` [B, 3] (x m, y m, heading rad); ``waypoints`` [B, P, 2] m (the last valid
+    one is the goal); ``num_waypoints`` [B] int64; ``obstacles`` [B, N, 3] (x m, y m, radius m);
+    ``obstacle_mask`` [B, N] bool; ``max_steps`` [B] int64 control steps; ``kind`` [B] int64
+    (see ``KIND_IDS``).
+    """
+
+    start: torch.Tensor
+    waypoints: torch.Tensor
+    num_waypoints: torch.Tensor
+    obstacles: torch.Tensor
+    obstacle_mask: torch.Tensor
+    max_steps: torch.Tensor
+    kind: torch.Tensor
+
+    @property
+    def goal(self) -> torch.Tensor:
+        """[B, 2] final waypoint (m)."""
+        idx = (self.num_waypoints - 1).clamp(min=0)
+        return self.waypoints[torch.arange(idx.shape[0], device=idx.device), idx]
+
+
+def endpoint_clearance(cfg: ScenarioConfig, robot: RobotParams) -> float:
+    """Minimum obstacle-surface distance to start and target: R_eff + D_safe + margin (m)."""
+    return robot.effective_radius + robot.safety_distance + cfg.endpoint_clearance
+
+
+def _uniform(n: int, low: float, high: float, gen: torch.Generator, device) -> torch.Tensor:
+    return low + (high - low) * torch.rand(n, generator=gen, device=device)
+
+
+def _deg(pair: tuple[float, float]) -> tuple[float, float]:
+    return math.radians(pair[0]), math.radians(pair[1])
+
+
+def blocks_segment(
+    start: torch.Tensor, target: torch.Tensor, obstacle: torch.Tensor
+) -> torch.Tensor:
+    """True where the disc ``obstacle [..., 3]`` intersects the segment start -> target [..., 2]."""
+    seg = target - start
+    rel = obstacle[..., :2] - start
+    t = ((rel * seg).sum(-1) / (seg * seg).sum(-1).clamp(min=1e-12)).clamp(0.0, 1.0)
+    closest = start + t.unsqueeze(-1) * seg
+    return (obstacle[..., :2] - closest).norm(dim=-1) <= obstacle[..., 2]
+
+
+def _surface_distance(points: torch.Tensor, obstacles: torch.Tensor) -> torch.Tensor:
+    """[B, N] distance from points [B, 2] to obstacle surfaces [B, N, 3]."""
+    return (obstacles[..., :2] - points.unsqueeze(1)).norm(dim=-1) - obstacles[..., 2]
+
+
+def _random_obstacles(
+    n: int,
+    k: int,
+    cfg: ScenarioConfig,
+    gen: torch.Generator,
+    device,
+    frame_angle: torch.Tensor,
+) -> torch.Tensor:
+    """ROE obstacles [n, k, 3]: R ~ U(R range), angle ~ frame + U(angle range), rho as SPEC §4."""
+    r_lo, r_hi = cfg.obstacle_radius
+    a_lo, a_hi = _deg(cfg.obstacle_angle_deg)
+    radius = _uniform(n * k, r_lo, r_hi, gen, device).view(n, k)
+    angle = _uniform(n * k, a_lo, a_hi, gen, device).view(n, k) + frame_angle.unsqueeze(-1)
+    lo = radius + cfg.obstacle_margin
+    hi = cfg.target_distance - radius - cfg.obstacle_margin
+    rho = lo + (hi - lo) * torch.rand(n, k, generator=gen, device=device)
+    return torch.stack((rho * torch.cos(angle), rho * torch.sin(angle), radius), dim=-1)
+
+
+def _blocking_obstacle(
+    start: torch.Tensor, target: torch.Tensor, cfg: ScenarioConfig, gen: torch.Generator
+) -> torch.Tensor:
+    """OPE's first obstacle [n, 3] on the start-target line (Eq. 16, in the start's frame).
+
+    For centre distance rho (from the start) its bearing is drawn within ±arcsin(R/rho) of the
+    start-target bearing, so the disc always intersects the start-target segment.
+    """
+    n, device = start.shape[0], start.device
+    seg = target - start
+    dist = seg.norm(dim=-1)
+    bearing = torch.atan2(seg[:, 1], seg[:, 0])
+    r_lo, r_hi = cfg.obstacle_radius
+    radius = _uniform(n, r_lo, r_hi, gen, device)
+    lo = radius + cfg.obstacle_margin
+    hi = (dist - radius - cfg.obstacle_margin).clamp(min=lo)
+    rho = lo + (hi - lo) * torch.rand(n, generator=gen, device=device)
+    half = torch.asin((radius / rho).clamp(max=1.0))
+    angle = bearing + half * (2.0 * torch.rand(n, generator=gen, device=device) - 1.0)
+    return torch.stack(
+        (start[:, 0] + rho * torch.cos(angle), start[:, 1] + rho * torch.sin(angle), radius), dim=-1
+    )
+
+
+def _resample_until_clear(
+    obstacles: torch.Tensor,
+    start: torch.Tensor,
+    target: torch.Tensor,
+    clearance: float,
+    redraw,
+    cfg: ScenarioConfig,
+) -> torch.Tensor:
+    """Redraw obstacles closer than ``clearance`` (surface) to start or target; raise if stuck."""
+    for _ in range(cfg.max_resample):
+        bad = (_surface_distance(start[:, :2], obstacles) < clearance) | (
+            _surface_distance(target, obstacles) < clearance
+        )
+        if not bad.any():
+            return obstacles
+        obstacles = torch.where(bad.unsqueeze(-1), redraw(), obstacles)
+    raise ValueError(
+        f"could not place obstacles at least {clearance:.3f} m from start and target in "
+        f"{cfg.max_resample} rounds; loosen ScenarioConfig (obstacle_radius={cfg.obstacle_radius}, "
+        f"obstacle_margin={cfg.obstacle_margin}, endpoint_clearance={cfg.endpoint_clearance})"
+    )
+
+
+def _obstacle_layouts(
+    start: torch.Tensor,
+    target: torch.Tensor,
+    frame_angle: torch.Tensor,
+    ope: torch.Tensor,
+    cfg: ScenarioConfig,
+    robot: RobotParams,
+    gen: torch.Generator,
+) -> torch.Tensor:
+    """Obstacles [n, N, 3] for rows where ``ope`` picks OPE (first one blocking) or ROE."""
+    n, k, device = start.shape[0], cfg.num_obstacles, start.device
+    clearance = endpoint_clearance(cfg, robot)
+
+    def redraw() -> torch.Tensor:
+        return _random_obstacles(n, k, cfg, gen, device, frame_angle)
+
+    obstacles = _resample_until_clear(redraw(), start, target, clearance, redraw, cfg)
+    if k > 0 and bool(ope.any()):
+
+        def redraw_first() -> torch.Tensor:
+            return _blocking_obstacle(start[:, :2], target, cfg, gen).unsqueeze(1)
+
+        first = _resample_until_clear(redraw_first(), start, target, clearance, redraw_first, cfg)
+        obstacles = obstacles.clone()
+        obstacles[:, 0] = torch.where(ope.unsqueeze(-1), first[:, 0], obstacles[:, 0])
+    return obstacles
+
+
+def _make_layout(
+    start: torch.Tensor,
+    waypoints: torch.Tensor,
+    obstacles: torch.Tensor,
+    mask: torch.Tensor,
+    max_steps: int | torch.Tensor,
+    kind: torch.Tensor,
+) -> Layout:
+    n = start.shape[0]
+    device = start.device
+    max_steps = torch.as_tensor(max_steps, dtype=torch.int64, device=device).expand(n).clone()
+    return Layout(
+        start=start,
+        waypoints=waypoints,
+        num_waypoints=torch.full((n,), waypoints.shape[1], dtype=torch.int64, device=device),
+        obstacles=obstacles,
+        obstacle_mask=mask,
+        max_steps=max_steps,
+        kind=kind,
+        batch_size=[n],
+    )
+
+
+def sample_layouts(
+    scenario: str,
+    n: int,
+    generator: torch.Generator,
+    cfg: ScenarioConfig | None = None,
+    robot: RobotParams | None = None,
+    max_steps: int = 600,
+    device: torch.device | str | None = None,
+) -> Layout:
+    """Sample ``n`` training layouts of ``scenario`` ('free', 'roe', 'ope' or 'dte').
+
+    Start uniform in a disc of ``start_radius`` around the origin with heading in
+    ``start_heading_deg``; target ``target_distance`` from the origin at a bearing in
+    ``target_angle_deg``. 'free' has no obstacles (mask all False, same tensor shapes).
+    """
+    if scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {scenario!r}; choose one of {list(SCENARIOS)}")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"number of layouts must be an integer >= 1, got {n!r}")
+    cfg = cfg or ScenarioConfig()
+    robot = robot or RobotParams()
+    device = torch.device(device) if device is not None else generator.device
+    radius = cfg.start_radius * torch.sqrt(torch.rand(n, generator=generator, device=device))
+    phi = _uniform(n, 0.0, 2 * math.pi, generator, device)
+    h_lo, h_hi = _deg(cfg.start_heading_deg)
+    start = torch.stack(
+        (
+            radius * torch.cos(phi),
+            radius * torch.sin(phi),
+            _uniform(n, h_lo, h_hi, generator, device),
+        ),
+        dim=-1,
+    )
+    t_lo, t_hi = _deg(cfg.target_angle_deg)
+    theta = _uniform(n, t_lo, t_hi, generator, device)
+    target = cfg.target_distance * torch.stack((torch.cos(theta), torch.sin(theta)), dim=-1)
+    if scenario == "dte":
+        ope = torch.rand(n, generator=generator, device=device) < cfg.ope_probability
+    else:
+        ope = torch.full((n,), scenario == "ope", device=device)
+    frame = torch.zeros(n, device=device)
+    obstacles = _obstacle_layouts(start, target, frame, ope, cfg, robot, generator)
+    mask = torch.full(obstacles.shape[:2], scenario != "free", dtype=torch.bool, device=device)
+    kind = torch.where(ope, KIND_IDS["ope"], KIND_IDS["roe"])
+    if scenario == "free":
+        kind = torch.full_like(kind, KIND_IDS["free"])
+    return _make_layout(start, target.unsqueeze(1), obstacles, mask, max_steps, kind)
+
+
+def sample_directional_layouts(
+    direction_deg: float | torch.Tensor,
+    n: int,
+    generator: torch.Generator,
+    cfg: ScenarioConfig | None = None,
+    robot: RobotParams | None = None,
+    max_steps: int = 600,
+    position_jitter: float = 1.0,
+    heading_jitter_deg: float = 10.0,
+    obstructed: bool = True,
+    device: torch.device | str | None = None,
+) -> Layout:
+    """OPE-style layouts with a chosen target bearing (multi-directional test, SPEC §6).
+
+    The robot starts at the origin, heading 0, jittered by ±``position_jitter`` m per coordinate
+    and ±``heading_jitter_deg``; the target is ``target_distance`` away at ``direction_deg``
+    (scalar or [n] tensor). The obstacle field is the ROE/OPE field rotated so that its angular
+    range is centred on the target bearing; with ``obstructed`` the first obstacle blocks the line.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"number of layouts must be an integer >= 1, got {n!r}")
+    if position_jitter < 0 or heading_jitter_deg < 0:
+        raise ValueError(
+            f"jitter must be non-negative, got position_jitter={position_jitter!r}, "
+            f"heading_jitter_deg={heading_jitter_deg!r}"
+        )
+    cfg = cfg or ScenarioConfig()
+    robot = robot or RobotParams()
+    device = torch.device(device) if device is not None else generator.device
+    bearing = torch.deg2rad(torch.as_tensor(direction_deg, dtype=torch.float32, device=device))
+    bearing = bearing.expand(n).clone()
+    start = _jittered_start(n, 0.0, position_jitter, heading_jitter_deg, generator, device)
+    target = cfg.target_distance * torch.stack((torch.cos(bearing), torch.sin(bearing)), dim=-1)
+    a_lo, a_hi = _deg(cfg.obstacle_angle_deg)
+    frame = bearing - 0.5 * (a_lo + a_hi)  # centre the obstacle sector on the target bearing
+    ope = torch.full((n,), obstructed, device=device)
+    obstacles = _obstacle_layouts(start, target, frame, ope, cfg, robot, generator)
+    mask = torch.ones(obstacles.shape[:2], dtype=torch.bool, device=device)
+    kind = torch.full((n,), KIND_IDS["ope" if obstructed else "roe"], device=device)
+    return _make_layout(start, target.unsqueeze(1), obstacles, mask, max_steps, kind)
+
+
+def _jittered_start(
+    n: int,
+    heading: float | torch.Tensor,
+    position_jitter: float,
+    heading_jitter_deg: float,
+    gen: torch.Generator,
+    device,
+) -> torch.Tensor:
+    xy = position_jitter * (2.0 * torch.rand(n, 2, generator=gen, device=device) - 1.0)
+    dh = math.radians(heading_jitter_deg) * (
+        2.0 * torch.rand(n, generator=gen, device=device) - 1.0
+    )
+    return torch.cat((xy, (torch.as_tensor(heading, device=device) + dh).unsqueeze(-1)), dim=-1)
+
+
+def path_waypoints(
+    kind: str,
+    length: float = 100.0,
+    spacing: float = 10.0,
+    amplitude: float = 10.0,
+    wavelength: float = 50.0,
+) -> torch.Tensor:
+    """Waypoints [P, 2] (m) every ``spacing`` m in x, excluding the start (0, 0).
+
+    'straight': the x axis; 's_path': ``y = amplitude sin(2π x / wavelength)``.
+    """
+    if kind not in ("straight", "s_path"):
+        raise ValueError(f"unknown path {kind!r}; choose 'straight' or 's_path'")
+    if not (length > 0 and spacing > 0 and wavelength > 0):
+        raise ValueError(
+            f"path length, spacing and wavelength must be positive, got {length!r}, "
+            f"{spacing!r}, {wavelength!r}"
+        )
+    xs = torch.arange(1, int(round(length / spacing)) + 1, dtype=torch.float64) * spacing
+    ys = (
+        torch.zeros_like(xs)
+        if kind == "straight"
+        else amplitude * torch.sin(2 * math.pi * xs / wavelength)
+    )
+    return torch.stack((xs, ys), dim=-1).float()
+
+
+def path_layouts(
+    kind: str,
+    n: int,
+    generator: torch.Generator,
+    steps_per_100m: int = 600,
+    position_jitter: float = 1.0,
+    heading_jitter_deg: float = 10.0,
+    num_obstacles: int = 0,
+    device: torch.device | str | None = None,
+    **path_kwargs: float,
+) -> Layout:
+    """Path-following layouts: waypoints of :func:`path_waypoints`, no obstacles (SPEC §6).
+
+    The start is jittered around (0, 0) with the path's initial tangent as nominal heading; the
+    budget is ``steps_per_100m`` per 100 m of path length (arc length of the waypoint polyline).
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"number of layouts must be an integer >= 1, got {n!r}")
+    device = torch.device(device) if device is not None else generator.device
+    wp = path_waypoints(kind, **path_kwargs).to(device)
+    first = wp[0]
+    if kind == "s_path":
+        amp = path_kwargs.get("amplitude", 10.0)
+        wl = path_kwargs.get("wavelength", 50.0)
+        heading0 = math.atan(amp * 2 * math.pi / wl)
+    else:
+        heading0 = math.atan2(float(first[1]), float(first[0]))
+    start = _jittered_start(n, heading0, position_jitter, heading_jitter_deg, generator, device)
+    pts = torch.cat((torch.zeros(1, 2, device=device), wp))
+    path_len = float((pts[1:] - pts[:-1]).norm(dim=-1).sum())
+    budget = int(math.ceil(steps_per_100m * path_len / 100.0))
+    obstacles = torch.zeros(n, num_obstacles, 3, device=device)
+    mask = torch.zeros(n, num_obstacles, dtype=torch.bool, device=device)
+    kind_t = torch.full((n,), KIND_IDS["path"], device=device)
+    return _make_layout(start, wp.expand(n, -1, -1).clone(), obstacles, mask, budget, kind_t)

@@ -1,0 +1,181 @@
+"""TD3 agent pieces: networks, gradient isolation, delayed updates, exploration schedule."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from deepsea_rl.agent import (
+    exploration_sigma,
+    make_actor,
+    make_critics,
+    make_exploration_policy,
+    make_optimizers,
+    make_target_updater,
+    make_td3_loss,
+    update_step,
+)
+
+torch.set_num_threads(1)
+
+OBS, ACT, HID, B = 12, 4, (16, 16), 8
+
+
+def _batch(seed: int = 0) -> TensorDict:
+    """A random TD3 training batch with the project's key layout."""
+    g = torch.Generator().manual_seed(seed)
+    return TensorDict(
+        {
+            "observation": torch.rand(B, OBS, generator=g) * 2 - 1,
+            "action": torch.rand(B, ACT, generator=g) * 2 - 1,
+            "steps_to_next_obs": torch.randint(1, 6, (B,), generator=g),
+            "next": {
+                "observation": torch.rand(B, OBS, generator=g) * 2 - 1,
+                "reward": torch.randn(B, 1, generator=g),
+                "done": torch.zeros(B, 1, dtype=torch.bool),
+                "terminal": torch.rand(B, 1, generator=g) < 0.3,
+            },
+        },
+        batch_size=[B],
+    )
+
+
+def _agent(tau: float = 0.05):
+    """Actor, TD3 loss, target updater and optimizers on tiny networks."""
+    torch.manual_seed(0)
+    actor = make_actor(OBS, ACT, HID)
+    loss = make_td3_loss(actor, make_critics(OBS, ACT, HID), gamma=0.95)
+    updater = make_target_updater(loss, tau=tau)
+    actor_opt, critic_opt = make_optimizers(loss, actor_lr=1e-3, critic_lr=1e-3)
+    return actor, loss, updater, actor_opt, critic_opt
+
+
+def _params(td) -> list[torch.Tensor]:
+    """Leaf tensors of a TensorDictParams."""
+    return list(td.values(True, True))
+
+
+def _snapshot(td) -> list[torch.Tensor]:
+    """Detached copies of a TensorDictParams' leaves."""
+    return [p.detach().clone() for p in _params(td)]
+
+
+def _differs(before: list[torch.Tensor], after: list[torch.Tensor]) -> bool:
+    """Whether any tensor differs from its snapshot."""
+    return any(not torch.equal(a, b) for a, b in zip(before, after, strict=True))
+
+
+def _no_grad(td) -> bool:
+    """Whether every leaf has no gradient, or an all-zero one."""
+    return all(p.grad is None or not p.grad.any() for p in _params(td))
+
+
+def test_actor_shapes_keys_and_bounds():
+    """The actor maps observation -> action in the bounds, also for a non-symmetric box."""
+    obs = TensorDict({"observation": 10 * torch.randn(64, OBS)}, [64])
+    action = make_actor(OBS, ACT, HID)(obs.clone())["action"]
+    assert action.shape == (64, ACT) and action.abs().max() <= 1
+    shifted = make_actor(OBS, ACT, HID, action_low=0.0, action_high=2.0)(obs.clone())["action"]
+    assert shifted.min() >= 0 and shifted.max() <= 2
+
+
+def test_loss_keys_and_twin_critics():
+    """The loss reads ("next", "terminal"), has two distinct critics, γ^k via steps_to_next_obs."""
+    _, loss, *_ = _agent()
+    assert loss.tensor_keys.terminated == "terminal"
+    assert loss.value_estimator.tensor_keys.terminated == "terminal"
+    assert loss.value_estimator.tensor_keys.steps_to_next_obs == "steps_to_next_obs"
+    weight = loss.qvalue_network_params["module", "0", "weight"]
+    assert weight.shape[0] == 2 and not torch.equal(weight[0], weight[1])
+
+
+def test_actor_loss_leaves_critic_grads_empty():
+    """Actor loss backward fills actor grads only (critics and targets get none)."""
+    _, loss, *_ = _agent()
+    loss.actor_loss(_batch())[0].backward()
+    assert _no_grad(loss.qvalue_network_params)
+    assert all(p.grad is not None for p in _params(loss.actor_network_params))
+    assert _no_grad(loss.target_actor_network_params)
+    assert _no_grad(loss.target_qvalue_network_params)
+
+
+def test_critic_loss_leaves_actor_untouched():
+    """Critic loss backward fills critic grads only (actor and targets get none)."""
+    _, loss, *_ = _agent()
+    loss.value_loss(_batch())[0].backward()
+    assert _no_grad(loss.actor_network_params)
+    assert all(p.grad is not None for p in _params(loss.qvalue_network_params))
+    assert _no_grad(loss.target_actor_network_params)
+    assert _no_grad(loss.target_qvalue_network_params)
+
+
+def test_target_params_never_get_grads():
+    """Target params do not require grad and stay grad-free through update steps."""
+    _, loss, updater, actor_opt, critic_opt = _agent()
+    for i in range(4):
+        update_step(loss, _batch(i), actor_opt, critic_opt, updater, i)
+    for td in (loss.target_actor_network_params, loss.target_qvalue_network_params):
+        assert all(not p.requires_grad and p.grad is None for p in _params(td))
+
+
+@pytest.mark.parametrize("policy_delay", [2, 3])
+def test_update_step_delays_actor_and_targets(policy_delay):
+    """Critics move every call; actor (seen by the collector) and targets every delay-th call."""
+    actor, loss, updater, actor_opt, critic_opt = _agent()
+    for i in range(2 * policy_delay):
+        critic0 = _snapshot(loss.qvalue_network_params)
+        actor0 = [p.detach().clone() for p in actor.parameters()]
+        targets0 = _snapshot(loss.target_actor_network_params)
+        targets0 += _snapshot(loss.target_qvalue_network_params)
+        out = update_step(loss, _batch(i), actor_opt, critic_opt, updater, i, policy_delay)
+        actor_due = (i + 1) % policy_delay == 0
+        assert _differs(critic0, _params(loss.qvalue_network_params))
+        assert _differs(actor0, list(actor.parameters())) == actor_due
+        target_now = _params(loss.target_actor_network_params)
+        target_now += _params(loss.target_qvalue_network_params)
+        assert _differs(targets0, target_now) == actor_due
+        assert ("loss_actor" in out) == actor_due
+        assert all(not v.requires_grad for v in out.values())
+
+
+def test_optimizers_cover_disjoint_param_sets():
+    """Actor and critic Adam optimizers hold exactly the loss's actor / critic params."""
+    _, loss, _, actor_opt, critic_opt = _agent()
+    actor_ids = {id(p) for g in actor_opt.param_groups for p in g["params"]}
+    critic_ids = {id(p) for g in critic_opt.param_groups for p in g["params"]}
+    assert actor_ids == {id(p) for p in _params(loss.actor_network_params)}
+    assert critic_ids == {id(p) for p in _params(loss.qvalue_network_params)}
+    assert isinstance(actor_opt, torch.optim.Adam) and isinstance(critic_opt, torch.optim.Adam)
+
+
+@pytest.mark.parametrize(
+    ("t", "expected"),
+    [(0, 0.1), (5000, 0.09), (10000, 0.081), (12345, 0.1 * math.exp(2.469 * math.log(0.9)))],
+)
+def test_exploration_sigma_schedule(t, expected):
+    """σ(t) = 0.1·0.9^(t/5000), as a pure function and in the exploration module."""
+    assert exploration_sigma(t) == pytest.approx(expected, rel=1e-12)
+    noise = make_exploration_policy(make_actor(OBS, ACT, HID), sigma_init=0.1)[1]
+    noise.step(t // 2)
+    noise.step(t - t // 2)
+    assert int(noise.env_steps) == t
+    assert noise.sigma.item() == pytest.approx(expected, rel=1e-6)
+
+
+def test_exploration_noise_only_when_random():
+    """The exploration policy adds clipped noise in RANDOM mode, none in DETERMINISTIC mode."""
+    actor = make_actor(OBS, ACT, HID)
+    policy = make_exploration_policy(actor, sigma_init=5.0)
+    obs = TensorDict({"observation": torch.rand(32, OBS)}, [32])
+    with torch.no_grad():
+        clean = actor(obs.clone())["action"]
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            assert torch.equal(policy(obs.clone())["action"], clean)
+        with set_exploration_type(ExplorationType.RANDOM):
+            noisy = policy(obs.clone())["action"]
+    assert not torch.equal(noisy, clean)
+    assert noisy.abs().max() <= 1
