@@ -62,6 +62,7 @@ class DMSUTransform(MultiStepTransform):
         done_key: NestedKey = DONE_KEY,
         terminal_key: NestedKey = TERMINAL_KEY,
         reward_key: NestedKey = "reward",
+        num_envs: int | None = None,
     ) -> None:
         super().__init__(
             n_steps,
@@ -71,11 +72,14 @@ class DMSUTransform(MultiStepTransform):
             done_keys=[done_key],
         )
         self.terminal_key = terminal_key
+        self.num_envs = num_envs
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase | None:
-        if tensordict.ndim != 2:
+        shape = tuple(tensordict.shape)
+        if tensordict.ndim != 2 or self.num_envs not in (None, shape[0]):
             raise ValueError(
-                f"expected a collector batch of shape [num_envs, T], got {tuple(tensordict.shape)}"
+                f"expected a collector batch of shape [num_envs={self.num_envs}, T] "
+                f"(time last), got {shape}"
             )
         if ("next", self.terminal_key) not in tensordict.keys(True):
             # Without it the TD(0) estimator silently falls back to ``done`` (window start).
@@ -96,11 +100,11 @@ class DMSUTransform(MultiStepTransform):
         self._buffer = None
 
 
-def make_nstep_transform(nstep: int, gamma: float) -> DMSUTransform:
+def make_nstep_transform(nstep: int, gamma: float, num_envs: int | None = None) -> DMSUTransform:
     """Return the write-side n-step transform used by :func:`make_replay_buffer`."""
     if not 0.0 < gamma <= 1.0:
         raise ValueError(f"gamma must be in (0, 1], got {gamma}")
-    return DMSUTransform(nstep, gamma)
+    return DMSUTransform(nstep, gamma, num_envs=num_envs)
 
 
 def make_replay_buffer(
@@ -117,6 +121,8 @@ def make_replay_buffer(
     Storage holds ``capacity`` single transitions (already n-step aggregated). ``nstep = 1``
     stores plain one-step transitions with ``steps_to_next_obs = 1``. Each env's last
     ``nstep`` steps are held back until the next ``extend`` completes their windows.
+    ``extend`` refuses batches whose leading dim is not ``num_envs`` (e.g. ``[T, num_envs]``).
+    ``gamma`` must be the one given to :func:`deepsea_rl.agent.make_td3_loss`.
     """
     if capacity < 1 or batch_size < 1 or num_envs < 1:
         raise ValueError(
@@ -131,7 +137,7 @@ def make_replay_buffer(
         storage=LazyTensorStorage(capacity, device=device),
         sampler=RandomSampler(),
         batch_size=batch_size,
-        transform=make_nstep_transform(nstep, gamma),
+        transform=make_nstep_transform(nstep, gamma, num_envs),
         generator=generator,
     )
 

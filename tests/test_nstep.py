@@ -224,6 +224,13 @@ def test_missing_terminal_key_is_an_error():
         make_nstep_transform(3, GAMMA).inv(batch)
 
 
+def test_time_major_batch_is_an_error():
+    """A [T, num_envs] batch (time first) is refused instead of mixing envs into windows."""
+    rb = make_replay_buffer(100, 4, 3, GAMMA, num_envs=2)
+    with pytest.raises(ValueError, match="time last"):
+        rb.extend(_rollout(2, 6, {}).transpose(0, 1).contiguous())
+
+
 def test_torchrl_default_done_keys_bootstrap_through_termination():
     """Pitfall pin: default done_keys keep `terminated` at the window start (wrong target).
 

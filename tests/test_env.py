@@ -1,0 +1,240 @@
+"""MiningEnv: specs, collector auto-reset, observation/reward on constructed layouts, resets."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from torchrl.collectors import Collector
+from torchrl.envs.utils import check_env_specs
+
+from deepsea_rl.config import EnvConfig
+from deepsea_rl.env import MiningEnv, make_env
+from deepsea_rl.scenarios import Layout
+
+QUIET = {"noise": {"enabled": False}, "soil": {"random_resistance": False}}
+
+
+def layout(waypoints, obstacles=(), start=(0.0, 0.0, 0.0), max_steps=600, n=1) -> Layout:
+    """A fixed layout repeated ``n`` times."""
+    wp = torch.tensor(waypoints, dtype=torch.float32).view(1, -1, 2)
+    obs = torch.tensor(obstacles, dtype=torch.float32).view(1, -1, 3)
+    return Layout(
+        start=torch.tensor([start]).expand(n, 3).clone(),
+        waypoints=wp.expand(n, -1, -1).clone(),
+        num_waypoints=torch.full((n,), wp.shape[1]),
+        obstacles=obs.expand(n, -1, -1).clone(),
+        obstacle_mask=torch.ones(n, obs.shape[1], dtype=torch.bool),
+        max_steps=torch.full((n,), max_steps),
+        kind=torch.zeros(n, dtype=torch.int64),
+        batch_size=[n],
+    )
+
+
+def fixed_env(lay: Layout, **cfg) -> MiningEnv:
+    merged = {**QUIET, **cfg, "num_envs": lay.batch_size[0]}
+    return MiningEnv(EnvConfig.from_dict(merged), seed=0, fixed_layout=lay)
+
+
+def drive(env: MiningEnv, action: float = 1.0, steps: int = 1000):
+    """Step with a constant action until the first done; return the list of step outputs."""
+    td = env.reset()
+    outs = []
+    for _ in range(steps):
+        td["action"] = torch.full((env.batch_size[0], 4), action)
+        td = env.step(td)
+        outs.append(td["next"].clone())
+        if td["next", "done"].any():
+            break
+        td = td["next"]
+    return outs
+
+
+@pytest.mark.parametrize("scenario", ["free", "roe", "ope", "dte"])
+def test_check_env_specs(scenario):
+    """TorchRL's check_env_specs passes for every scenario."""
+    check_env_specs(make_env(scenario, num_envs=4, seed=1))
+
+
+def test_unbatched_specs_for_modules():
+    """Unbatched specs expose the per-episode shapes (12 observations, 4 actions)."""
+    env = make_env("dte", num_envs=8)
+    assert env.observation_spec_unbatched["observation"].shape == (12,)
+    assert env.action_spec_unbatched.shape == (4,)
+    assert env.batch_size == (8,)
+
+
+def test_collector_auto_resets_finished_episodes():
+    """Under Collector, an episode ending at step t starts afresh at t + 1 (step_count 0)."""
+    env = make_env("dte", num_envs=4, seed=3, max_steps=20)
+    collector = Collector(env, policy=None, frames_per_batch=4 * 50, total_frames=4 * 50)
+    batch = next(iter(collector))
+    collector.shutdown()
+    done = batch["next", "done"].squeeze(-1)
+    assert done.sum() >= 8  # 4 envs x 2 timeouts at least
+    after = batch["step_count"].squeeze(-1)[:, 1:][done[:, :-1]]
+    assert (after == 0).all()
+    assert batch["next", "step_count"].max().item() == 20
+
+
+def test_observation_matches_hand_computation_noise_off():
+    """Reset observation of a constructed layout equals Eq. 9 computed by hand."""
+    env = fixed_env(layout([[60.0, 0.0]], [[20.0, 10.0, 5.0]]))
+    obs = env.reset()["observation"][0]
+    d_ro = math.hypot(20, 10) - 5
+    expected = [
+        0.2,
+        d_ro / 15 - 1,
+        0.0,
+        -math.atan2(10, 20) / math.pi,
+        -1,
+        -1,
+        0.4 / 4.8,
+        0,
+        0,
+        0,
+        0,
+        0,
+    ]
+    assert obs.tolist() == pytest.approx(expected, abs=1e-6)
+
+
+def test_observation_during_motion_uses_side_speeds_and_accelerations():
+    """After one step: V_L, V_R, A_x, A_ω and slips in the observation match the true state."""
+    env = fixed_env(layout([[90.0, 0.0]]))
+    td = env.reset()
+    td["action"] = torch.tensor([[0.0, 0.0, 1.0, 1.0]])
+    nxt = env.step(td)["next"]
+    v, w = nxt["speed"].item(), nxt["yaw_rate"].item()
+    half = env.config.robot.track_gauge / 2
+    obs = nxt["observation"][0]
+    assert obs[4].item() == pytest.approx((v - w * half) / 0.5 - 1, abs=1e-6)
+    assert obs[5].item() == pytest.approx((v + w * half) / 0.5 - 1, abs=1e-6)
+    assert obs[6].item() == pytest.approx((v / 0.5 + 0.4) / 4.8, abs=1e-6)
+    assert obs[7].item() == pytest.approx(w / 0.5 / 2.2, abs=1e-6)
+    assert obs[8:].tolist() == pytest.approx(nxt["slip"][0].tolist(), abs=1e-7)
+    # no obstacles: D_RO = 30 m and φ_RO = π/2
+    assert obs[1].item() == 1.0 and obs[3].item() == pytest.approx(0.5)
+
+
+def test_noise_on_perturbs_observation_within_bound():
+    """With noise, D_RT is perturbed but by at most 2·(μ√2) = √2 m; noise off is exact."""
+    lay = layout([[60.0, 0.0]], [[20.0, 10.0, 5.0]], n=256)
+    noisy = MiningEnv(EnvConfig(num_envs=256), seed=1, fixed_layout=lay).reset()["observation"]
+    exact = fixed_env(lay).reset()["observation"]
+    d_noisy = (noisy[:, 0] + 1) * 50
+    assert (d_noisy - 60).abs().max().item() <= math.sqrt(2) + 1e-4
+    assert (noisy[:, 0] != exact[:, 0]).float().mean() > 0.9
+    assert torch.equal(noisy[:, 4:], exact[:, 4:])  # speeds and slips carry no noise
+
+
+def test_goal_terminates_with_plus_60():
+    """Driving straight at a target 8 m ahead: goal, terminated, not truncated, reward +60."""
+    outs = drive(fixed_env(layout([[8.0, 0.0]])))
+    last = outs[-1]
+    assert last["reward"].item() == 60.0
+    assert last["terminated"].item() and last["terminal"].item() and not last["truncated"].item()
+    assert last["events", "goal"].item() and last["target_distance"].item() <= 3.0
+
+
+def test_collision_terminates_with_minus_120():
+    """An obstacle straight ahead: collision, terminated, reward -120, surface distance <= R_eff."""
+    outs = drive(fixed_env(layout([[100.0, 0.0]], [[12.0, 0.0, 2.0]])))
+    last = outs[-1]
+    assert last["reward"].item() == -120.0 and last["events", "collision"].item()
+    assert last["terminated"].item() and not last["truncated"].item()
+    assert last["obstacle_distance"].item() <= 3.355
+    # earlier, inside the safety radius, the step reward carried r_OA = -1
+    assert any(o["reward_terms", "r_oa"].item() == -1.0 for o in outs[:-1])
+
+
+@pytest.mark.parametrize("terminal_timeout", [True, False])
+def test_timeout_is_truncation_never_termination(terminal_timeout):
+    """Timeout: truncated and -5, never terminated; `terminal` follows the switch."""
+    env = fixed_env(layout([[100.0, 0.0]], max_steps=3), timeout_is_terminal=terminal_timeout)
+    outs = drive(env)
+    assert len(outs) == 3
+    last = outs[-1]
+    assert last["reward"].item() == -5.0 and last["events", "timeout"].item()
+    assert last["truncated"].item() and last["done"].item() and not last["terminated"].item()
+    assert last["terminal"].item() is terminal_timeout
+
+
+def test_waypoints_switch_target_without_ending():
+    """Reaching a non-final waypoint switches the target and the episode goes on."""
+    outs = drive(fixed_env(layout([[4.0, 0.0], [40.0, 0.0]])), steps=12)
+    idx = [o["waypoint_index"].item() for o in outs]
+    assert idx[0] == 0 and idx[-1] == 1 and not outs[-1]["done"].item()
+    switched = idx.index(1)
+    assert outs[switched]["target"][0].tolist() == [40.0, 0.0]
+
+
+def test_partial_reset_only_touches_masked_envs():
+    """A partial reset re-draws masked episodes and leaves the others exactly as they were."""
+    env = make_env("dte", num_envs=4, seed=5)
+    td = env.reset()
+    for _ in range(5):
+        td["action"] = torch.ones(4, 4)
+        td = env.step(td)["next"]
+    before = td.clone()
+    mask = torch.tensor([[True], [False], [True], [False]])
+    td["_reset"] = mask
+    after = env.reset(td)
+    keep = ~mask.squeeze(-1)
+    for key in ("pose", "speed", "step_count", "observation", "target"):
+        assert torch.equal(after[key][keep], before[key][keep]), key
+    assert (after["step_count"][~keep] == 0).all()
+    assert (after["speed"][~keep] == 0).all()
+    assert not torch.equal(after["pose"][~keep], before["pose"][~keep])
+
+
+def rollout(seed: int, steps: int = 60):
+    torch.manual_seed(0)
+    env = make_env("dte", num_envs=8, seed=seed, max_steps=25)
+    return env.rollout(steps, break_when_any_done=False)
+
+
+def test_same_seed_same_rollout():
+    """Same seed → identical rollouts (layouts, noise, ξ, resistance, auto-resets)."""
+    a, b = rollout(7), rollout(7)
+    assert torch.equal(a["next", "observation"], b["next", "observation"])
+    assert torch.equal(a["next", "pose"], b["next", "pose"])
+
+
+def test_different_seed_different_rollout():
+    """Different seeds → different layouts and trajectories."""
+    assert not torch.equal(rollout(7)["next", "pose"], rollout(8)["next", "pose"])
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"scenario": "maze"}, "maze"),
+        ({"num_envs": 0}, "num_envs"),
+        ({"max_steps": 0}, "max_steps"),
+        ({"scenarios": {"obstacle_radius": [-1.0, 3.0]}}, "obstacle_radius"),
+        ({"reward": {"eps2": -1.0}}, "eps2"),
+        ({"robot": {"effective_radius": -3.0}}, "effective_radius"),
+        ({"reward": {"bogus": 1.0}}, "bogus"),
+    ],
+)
+def test_bad_config_is_a_clear_value_error(kwargs, match):
+    """Bad env configuration raises a ValueError naming the bad value."""
+    with pytest.raises(ValueError, match=match):
+        EnvConfig.from_dict(kwargs)
+
+
+def test_nan_action_is_a_clear_value_error():
+    """A NaN action raises a ValueError naming it, not an error deep inside torch."""
+    env = make_env("roe", num_envs=2)
+    td = env.reset()
+    td["action"] = torch.tensor([[0.0, float("nan"), 0.0, 0.0], [0.0] * 4])
+    with pytest.raises(ValueError, match="nan"):
+        env.step(td)
+
+
+def test_fixed_layout_size_mismatch():
+    """A fixed layout whose size differs from num_envs is refused by name."""
+    with pytest.raises(ValueError, match="num_envs"):
+        MiningEnv(EnvConfig(num_envs=3), fixed_layout=layout([[10.0, 0.0]], n=2))
