@@ -271,7 +271,9 @@ class ReferenceMiningEnv:
         rows = []
         for j in range(sc.num_obstacles):
             if j == 0 and self.kind == "ope":
-                rows.append(self._sample_until_clear(lambda: self._blocking_obstacle(start_xy), start_xy))
+                rows.append(
+                    self._sample_until_clear(lambda: self._blocking_obstacle(start_xy), start_xy)
+                )
             else:
                 rows.append(self._sample_until_clear(self._random_obstacle, start_xy))
         self.obstacles = np.array(rows).reshape(-1, 3)

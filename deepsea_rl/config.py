@@ -18,13 +18,26 @@ def _check_positive(obj: Any, *names: str, allow_zero: bool = False) -> None:
     """Raise ``ValueError`` if any named field is not a finite positive (or non-negative) number."""
     for name in names:
         value = getattr(obj, name)
-        bad = not isinstance(value, (int, float)) or not math.isfinite(value)
+        bad = isinstance(value, bool) or not isinstance(value, (int, float))
+        bad = bad or not math.isfinite(value)
         bad = bad or (value < 0 if allow_zero else value <= 0)
         if bad:
             kind = "non-negative" if allow_zero else "positive"
             raise ValueError(
                 f"{type(obj).__name__}.{name} must be a finite {kind} number, got {value!r}"
             )
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _check_bool(obj: Any, *names: str) -> None:
+    """Raise ``ValueError`` if any named field is not a bool."""
+    for name in names:
+        value = getattr(obj, name)
+        if not isinstance(value, bool):
+            raise ValueError(f"{type(obj).__name__}.{name} must be true or false, got {value!r}")
 
 
 def _check_range(obj: Any, name: str, low: float | None = None, high: float | None = None) -> None:
@@ -101,7 +114,7 @@ class RobotParams:
             "control_dt",
         )
         _check_positive(self, "track_gap", "safety_distance", allow_zero=True)
-        if not isinstance(self.substeps, int) or self.substeps < 1:
+        if not _is_int(self.substeps) or self.substeps < 1:
             raise ValueError(f"RobotParams.substeps must be an integer >= 1, got {self.substeps!r}")
         if not 0.0 < self.xi_low <= self.xi_high <= 1.0:
             raise ValueError(
@@ -154,6 +167,7 @@ class SoilParams:
             "random_resistance_noise",
             allow_zero=True,
         )
+        _check_bool(self, "random_resistance")
         if self.friction_angle_deg >= 90:
             raise ValueError(
                 f"SoilParams.friction_angle_deg must be < 90, got {self.friction_angle_deg!r}"
@@ -169,6 +183,7 @@ class NoiseConfig:
 
     def __post_init__(self) -> None:
         _check_positive(self, "mu", allow_zero=True)
+        _check_bool(self, "enabled")
 
 
 @dataclass
@@ -233,7 +248,7 @@ class ScenarioConfig:
             raise ValueError(
                 f"ScenarioConfig.obstacle_radius must be positive, got {self.obstacle_radius!r}"
             )
-        if not isinstance(self.num_obstacles, int) or self.num_obstacles < 0:
+        if not _is_int(self.num_obstacles) or self.num_obstacles < 0:
             raise ValueError(
                 f"ScenarioConfig.num_obstacles must be an integer >= 0, got {self.num_obstacles!r}"
             )
@@ -247,7 +262,7 @@ class ScenarioConfig:
                 f"ScenarioConfig: obstacle_radius {self.obstacle_radius!r} with obstacle_margin "
                 f"{self.obstacle_margin!r} leaves no room on a {self.target_distance!r} m path"
             )
-        if not isinstance(self.max_resample, int) or self.max_resample < 1:
+        if not _is_int(self.max_resample) or self.max_resample < 1:
             raise ValueError(
                 f"ScenarioConfig.max_resample must be an integer >= 1, got {self.max_resample!r}"
             )
@@ -284,6 +299,7 @@ class EnvConfig:
         ):
             raise ValueError(f"EnvConfig.max_steps must be an integer >= 1, got {self.max_steps!r}")
         _check_positive(self, "detection_radius")
+        _check_bool(self, "timeout_is_terminal")
         self.robot = _from_mapping(RobotParams, self.robot, "robot")
         self.soil = _from_mapping(SoilParams, self.soil, "soil")
         self.noise = _from_mapping(NoiseConfig, self.noise, "noise")

@@ -12,13 +12,14 @@ the timeout when ``EnvConfig.timeout_is_terminal`` (the paper's choice, Eq. 18).
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from deepsea_rl.config import EnvConfig
+from deepsea_rl.config import EnvConfig, RewardConfig
 from deepsea_rl.dynamics import (
     DynamicsParams,
     PhysicsConstants,
@@ -35,10 +36,133 @@ from deepsea_rl.observation import (
 from deepsea_rl.rewards import step_reward
 from deepsea_rl.scenarios import KIND_IDS, Layout, sample_layouts
 
-__all__ = ["MiningEnv", "make_env"]
+__all__ = ["MiningEnv", "StepConstants", "make_env", "observe", "transition", "true_geometry"]
 
 REWARD_TERMS = ("r_tf", "r_v", "r_oa", "r_slip")
 EVENTS = ("goal", "collision", "timeout")
+
+
+@dataclass(frozen=True)
+class StepConstants:
+    """Plain constants of one env transition (physics + reward + observation)."""
+
+    physics: PhysicsConstants
+    reward: RewardConfig
+    wheel_speed_max: float
+    detection_radius: float
+    collision_radius: float  # m, R_eff
+    safety_radius: float  # m, R_eff + D_safe
+    timeout_is_terminal: bool
+
+    @classmethod
+    def from_config(cls, cfg: EnvConfig, physics: PhysicsConstants) -> StepConstants:
+        r = cfg.robot
+        return cls(
+            physics=physics,
+            reward=cfg.reward,
+            wheel_speed_max=r.wheel_speed_max,
+            detection_radius=cfg.detection_radius,
+            collision_radius=r.effective_radius,
+            safety_radius=r.effective_radius + r.safety_distance,
+            timeout_is_terminal=cfg.timeout_is_terminal,
+        )
+
+
+def true_geometry(
+    robot: RobotState,
+    target: torch.Tensor,
+    obstacles: torch.Tensor,
+    mask: torch.Tensor,
+    detection_radius: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """True (D_RT m, φ_RT rad, D_RO m) to ``target`` [B, 2] and the nearest obstacle."""
+    pos = torch.stack((robot.x, robot.y), dim=-1)
+    d_rt, phi_rt = relative_bearing(pos, robot.heading, target)
+    d_ro, _, _ = nearest_obstacle(
+        pos, robot.heading, obstacles[..., :2], obstacles[..., 2], mask, detection_radius
+    )
+    return d_rt, phi_rt, d_ro
+
+
+def observe(
+    robot: RobotState,
+    acc_x: torch.Tensor,
+    acc_w: torch.Tensor,
+    target: torch.Tensor,
+    obstacles: torch.Tensor,
+    mask: torch.Tensor,
+    noise: torch.Tensor | None,
+    c: StepConstants,
+) -> torch.Tensor:
+    """Eq. 9 observation [B, 12] from noisy coordinates (``noise`` [B, 4 + 2 N] or None)."""
+    pos = torch.stack((robot.x, robot.y), dim=-1)
+    obs_xy = obstacles[..., :2]
+    if noise is not None:
+        pos = pos + noise[:, 0:2]
+        target = target + noise[:, 2:4]
+        obs_xy = obs_xy + noise[:, 4:].reshape(obs_xy.shape)
+    d_rt, phi_rt = relative_bearing(pos, robot.heading, target)
+    d_ro, phi_ro, _ = nearest_obstacle(
+        pos, robot.heading, obs_xy, obstacles[..., 2], mask, c.detection_radius
+    )
+    hb = c.physics.half_gauge
+    v_left = robot.speed - robot.yaw_rate * hb
+    v_right = robot.speed + robot.yaw_rate * hb
+    return build_observation(d_rt, d_ro, phi_rt, phi_ro, v_left, v_right, acc_x, acc_w, robot.slip)
+
+
+def transition(
+    robot: RobotState,
+    action: torch.Tensor,
+    xi: torch.Tensor,
+    resistance: torch.Tensor,
+    noise: torch.Tensor | None,
+    waypoints: torch.Tensor,
+    num_waypoints: torch.Tensor,
+    waypoint: torch.Tensor,
+    steps: torch.Tensor,
+    max_steps: torch.Tensor,
+    obstacles: torch.Tensor,
+    mask: torch.Tensor,
+    c: StepConstants,
+) -> tuple:
+    """One pure env transition: action (Eq. 10) → physics → reward/end (Eq. 15) → observation.
+
+    Random inputs are pre-drawn (``xi``, ``resistance``, sensor ``noise``), so the function is
+    deterministic and ``torch.compile``-friendly. Returns ``(robot, outcome, D_RT, D_RO,
+    next_waypoint, steps, observation)``; ``outcome`` holds reward, reward terms and flags.
+    """
+    rows = torch.arange(waypoints.shape[0], device=waypoints.device)
+    target = waypoints[rows, waypoint]
+    wheel_cmd = c.wheel_speed_max * (action.clamp(-1.0, 1.0) + 1.0) * 0.5
+    new = control_step(robot, wheel_cmd, xi, resistance, c.physics)
+    tc = c.physics.control_dt
+    acc_x = (new.speed - robot.speed) / tc
+    acc_w = (new.yaw_rate - robot.yaw_rate) / tc
+    steps = steps + 1
+    d_rt, phi_rt, d_ro = true_geometry(new, target, obstacles, mask, c.detection_radius)
+    final = waypoint >= num_waypoints - 1
+    timeout = steps >= max_steps
+    out = step_reward(
+        phi_rt,
+        d_rt,
+        d_ro,
+        new.speed,
+        new.slip,
+        timeout,
+        final,
+        c.reward,
+        c.collision_radius,
+        c.safety_radius,
+    )
+    terminated = out["goal"] | out["collision"]
+    out["terminated"] = terminated
+    out["done"] = terminated | timeout
+    out["terminal"] = terminated | (timeout & c.timeout_is_terminal)
+    reached = (d_rt <= c.reward.goal_radius) & ~final & ~timeout
+    waypoint = waypoint + reached.long()
+    obs = observe(new, acc_x, acc_w, waypoints[rows, waypoint], obstacles, mask, noise, c)
+    return new, out, d_rt, d_ro, waypoint, steps, obs
 
 
 class MiningEnv(EnvBase):
@@ -50,7 +174,9 @@ class MiningEnv(EnvBase):
         device: torch device of all tensors.
         fixed_layout: if given, env ``i`` always resets to row ``i`` of this layout (used by the
             evaluation protocols); its batch size must equal ``config.num_envs``.
-        compile: wrap the physics control step in ``torch.compile``.
+        compile_step: wrap the pure transition (physics, geometry, reward, observation) in
+            ``torch.compile`` (fused CPU kernels; first step compiles for ~30-60 s). Distinct from
+            TorchRL's own ``compile=`` env argument, which compiles the whole ``EnvBase.step``.
     """
 
     _batch_locked = True
@@ -62,7 +188,7 @@ class MiningEnv(EnvBase):
         seed: int | None = 0,
         device: torch.device | str = "cpu",
         fixed_layout: Layout | None = None,
-        compile: bool = False,
+        compile_step: bool = False,
     ) -> None:
         if config is None:
             config = EnvConfig()
@@ -80,12 +206,10 @@ class MiningEnv(EnvBase):
         self._fixed_layout = fixed_layout
         self.params = DynamicsParams(robot=config.robot, soil=config.soil)
         self.constants = PhysicsConstants.from_params(self.params)
-        self._physics: Callable[..., RobotState] = control_step
-        if compile:
-            self._physics = torch.compile(control_step, dynamic=False)
-        robot = config.robot
-        self._collision_radius = robot.effective_radius
-        self._safety_radius = robot.effective_radius + robot.safety_distance
+        self._constants = StepConstants.from_config(config, self.constants)
+        self._transition: Callable[..., tuple] = transition
+        if compile_step:
+            self._transition = torch.compile(transition, dynamic=False)
         self._generator = torch.Generator(device=self.device)
         self._make_specs()
         self._allocate_state()
@@ -179,48 +303,36 @@ class MiningEnv(EnvBase):
     def _current_target(self) -> torch.Tensor:
         return self._layout.waypoints[self._rows, self._waypoint]
 
+    def _draw_sensor_noise(self) -> torch.Tensor | None:
+        """Eq. 5 noise for robot (2), target (2) and obstacle (2 N) coordinates, or None."""
+        noise_cfg = self.config.noise
+        if not (noise_cfg.enabled and noise_cfg.mu > 0):
+            return None
+        width = 4 + 2 * self._layout.obstacles.shape[1]
+        return sensor_noise((self.batch_size[0], width), noise_cfg.mu, self._generator, self.device)
+
     def _observe(self, robot: RobotState, acc_x: torch.Tensor, acc_w: torch.Tensor) -> torch.Tensor:
         """Noisy observation (Eqs. 5-9) of the current state."""
-        n = robot.x.shape[0]
-        k = self._layout.obstacles.shape[1]
-        pos = torch.stack((robot.x, robot.y), dim=-1)
-        target = self._current_target()
-        obs_xy = self._layout.obstacles[..., :2]
-        noise_cfg = self.config.noise
-        if noise_cfg.enabled and noise_cfg.mu > 0:
-            noise = sensor_noise((n, 2 + 2 + 2 * k), noise_cfg.mu, self._generator, self.device)
-            pos = pos + noise[:, 0:2]
-            target = target + noise[:, 2:4]
-            obs_xy = obs_xy + noise[:, 4:].view(n, k, 2)
-        d_rt, phi_rt = relative_bearing(pos, robot.heading, target)
-        d_ro, phi_ro, _ = nearest_obstacle(
-            pos,
-            robot.heading,
-            obs_xy,
-            self._layout.obstacles[..., 2],
+        return observe(
+            robot,
+            acc_x,
+            acc_w,
+            self._current_target(),
+            self._layout.obstacles,
             self._layout.obstacle_mask,
-            self.config.detection_radius,
-        )
-        hb = self.constants.half_gauge
-        v_left = robot.speed - robot.yaw_rate * hb
-        v_right = robot.speed + robot.yaw_rate * hb
-        return build_observation(
-            d_rt, d_ro, phi_rt, phi_ro, v_left, v_right, acc_x, acc_w, robot.slip
+            self._draw_sensor_noise(),
+            self._constants,
         )
 
     def _true_geometry(self, robot: RobotState) -> tuple[torch.Tensor, ...]:
         """True (D_RT, φ_RT, D_RO) to the current target and nearest obstacle."""
-        pos = torch.stack((robot.x, robot.y), dim=-1)
-        d_rt, phi_rt = relative_bearing(pos, robot.heading, self._current_target())
-        d_ro, _, _ = nearest_obstacle(
-            pos,
-            robot.heading,
-            self._layout.obstacles[..., :2],
-            self._layout.obstacles[..., 2],
+        return true_geometry(
+            robot,
+            self._current_target(),
+            self._layout.obstacles,
             self._layout.obstacle_mask,
-            self.config.detection_radius,
+            self._constants.detection_radius,
         )
-        return d_rt, phi_rt, d_ro
 
     def _info(
         self,
@@ -257,50 +369,37 @@ class MiningEnv(EnvBase):
                 f"MiningEnv.step got a non-finite action (values {bad}); actions "
                 "must be finite numbers in [-1, 1]"
             )
-        a = action.to(self._robot.x.dtype).clamp(-1.0, 1.0)
-        wheel_cmd = self.config.robot.wheel_speed_max * (a + 1.0) * 0.5
         n = self.batch_size[0]
         xi, resistance = draw_step_noise(
             n, self.params, self._f_rand, self._generator, device=self.device
         )
-        prev = self._robot
-        robot = self._physics(prev, wheel_cmd, xi, resistance, self.constants)
-        self._robot = robot
-        tc = self.constants.control_dt
-        acc_x = (robot.speed - prev.speed) / tc
-        acc_w = (robot.yaw_rate - prev.yaw_rate) / tc
-        self._steps = self._steps + 1
-
-        d_rt, phi_rt, d_ro = self._true_geometry(robot)
-        final = self._waypoint >= self._layout.num_waypoints - 1
-        timeout = self._steps >= self._layout.max_steps
-        out = step_reward(
-            phi_rt,
-            d_rt,
-            d_ro,
-            robot.speed,
-            robot.slip,
-            timeout,
-            final,
-            self.config.reward,
-            self._collision_radius,
-            self._safety_radius,
+        lay = self._layout
+        robot, out, d_rt, d_ro, waypoint, steps, obs = self._transition(
+            self._robot,
+            action.to(self._robot.x.dtype),
+            xi,
+            resistance,
+            self._draw_sensor_noise(),
+            lay.waypoints,
+            lay.num_waypoints,
+            self._waypoint,
+            self._steps,
+            lay.max_steps,
+            lay.obstacles,
+            lay.obstacle_mask,
+            self._constants,
         )
-        reached = (d_rt <= self.config.reward.goal_radius) & ~final & ~timeout
-        terminated = out["goal"] | out["collision"]
-        terminal = terminated | (timeout & self.config.timeout_is_terminal)
-        info = self._info(robot, d_rt, d_ro, out, out, terminal)
-        self._waypoint = self._waypoint + reached.long()
-        obs = self._observe(robot, acc_x, acc_w)
-        self._observation = obs
+        self._robot, self._steps, self._observation = robot, steps, obs
+        info = self._info(robot, d_rt, d_ro, out, out, out["terminal"])
+        self._waypoint = waypoint  # after _info: the info reports the step's target
         col = lambda t: t.unsqueeze(-1)  # noqa: E731
         return TensorDict(
             {
                 "observation": obs,
                 "reward": col(out["reward"]),
-                "done": col(terminated | timeout),
-                "terminated": col(terminated),
-                "truncated": col(timeout),
+                "done": col(out["done"]),
+                "terminated": col(out["terminated"]),
+                "truncated": col(out["timeout"]),
                 **info,
             },
             batch_size=self.batch_size,

@@ -204,9 +204,7 @@ class DeepSeaMiningEnv(gym.Env):
         super().reset(seed=seed)
         self._check_open()
         if options:
-            raise ValueError(
-                f"DeepSeaMiningEnv.reset supports no options, got {sorted(options)}"
-            )
+            raise ValueError(f"DeepSeaMiningEnv.reset supports no options, got {sorted(options)}")
         if seed is not None:
             self._core.set_seed(int(seed))
             self._seeded = True
@@ -217,9 +215,7 @@ class DeepSeaMiningEnv(gym.Env):
         self._needs_reset = False
         return self._obs(td), self._info(td)
 
-    def step(
-        self, action: Any
-    ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """One control step (0.5 s); see the module docstring for ``terminated``/``truncated``."""
         self._check_open()
         if self._needs_reset:
@@ -243,8 +239,9 @@ class DeepSeaMiningEnv(gym.Env):
         from tensordict import TensorDict
 
         act = torch.as_tensor(np.clip(a, -1.0, 1.0), dtype=torch.float32, device=self._core.device)
-        td = TensorDict({"action": act.view(1, 4)}, batch_size=self._core.batch_size,
-                        device=self._core.device)
+        td = TensorDict(
+            {"action": act.view(1, 4)}, batch_size=self._core.batch_size, device=self._core.device
+        )
         nxt = self._core.step(td).get("next")
         reward = _scalar(nxt.get("reward"))
         terminal = _flag(nxt.get("terminal"))

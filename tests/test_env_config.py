@@ -62,15 +62,22 @@ def _assert_same(yaml_value, default, where: str) -> None:
     assert type(yaml_value) is type(default), f"{where}: YAML type {type(yaml_value).__name__}"
 
 
+ALL_OPTIONS = [(g, p.stem) for g in GROUPS for p in sorted((CONF_DIR / g).glob("*.yaml"))]
+
+
 def test_group_options_exist():
     for group, options in GROUPS.items():
         found = {p.stem for p in (CONF_DIR / group).glob("*.yaml")}
-        assert found == set(options), f"conf/{group}: {sorted(found)}"
+        assert set(options) <= found, f"conf/{group} lacks {sorted(set(options) - found)}"
 
 
-@pytest.mark.parametrize(
-    "group,option", [(g, o) for g, opts in GROUPS.items() for o in opts]
-)
+@pytest.mark.parametrize("group,option", ALL_OPTIONS)
+def test_every_option_composes(group, option):
+    """Any option in these groups (also ones added later) yields a valid EnvConfig."""
+    assert isinstance(compose_env_config([f"{group}={option}"]), EnvConfig)
+
+
+@pytest.mark.parametrize("group,option", [(g, o) for g, opts in GROUPS.items() for o in opts])
 def test_yaml_defaults_equal_dataclass_defaults(group, option):
     raw = yaml.safe_load((CONF_DIR / group / f"{option}.yaml").read_text())
     cls = GROUPS[group][option]
@@ -102,8 +109,14 @@ def test_overrides_reach_env_config():
     assert cfg.reward.k1 == 4.0 and type(cfg.reward.k1) is float  # int from the CLI -> float
     assert cfg.reward.k2 == RewardConfig().k2
     cfg = compose_env_config(
-        ["env=roe", "noise=none", "env.max_steps=50", "env.timeout_is_terminal=false",
-         "env.scenarios.num_obstacles=2", "env.scenarios.obstacle_radius=[3,10]"]
+        [
+            "env=roe",
+            "noise=none",
+            "env.max_steps=50",
+            "env.timeout_is_terminal=false",
+            "env.scenarios.num_obstacles=2",
+            "env.scenarios.obstacle_radius=[3,10]",
+        ]
     )
     assert (cfg.scenario, cfg.max_steps, cfg.timeout_is_terminal) == ("roe", 50, False)
     assert cfg.noise.enabled is False
@@ -173,9 +186,11 @@ def test_recommended_primary_config(tmp_path: Path):
     shutil.copytree(CONF_DIR, conf, ignore=shutil.ignore_patterns("config.yaml"))
     lines = ["defaults:"]
     for item in ENV_DEFAULTS:
-        lines += [f"  - {k}: {v}" for k, v in item.items()] if isinstance(item, dict) else [
-            f"  - {item}"
-        ]
+        lines += (
+            [f"  - {k}: {v}" for k, v in item.items()]
+            if isinstance(item, dict)
+            else [f"  - {item}"]
+        )
     (conf / "config.yaml").write_text("\n".join(lines + ["seed: 24", ""]))
     with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
         cfg = compose("config", overrides=["env=free", "reward.eps3=2.5"])

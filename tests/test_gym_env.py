@@ -143,9 +143,7 @@ def test_unseeded_reset_draws_a_seed_and_continues_the_stream():
 
 @pytest.mark.parametrize("timeout_is_terminal", [True, False])
 def test_forced_timeout_mapping(timeout_is_terminal):
-    env = DeepSeaMiningEnv(
-        scenario="free", max_steps=3, timeout_is_terminal=timeout_is_terminal
-    )
+    env = DeepSeaMiningEnv(scenario="free", max_steps=3, timeout_is_terminal=timeout_is_terminal)
     env.reset(seed=0)
     for _ in range(2):
         _, _, terminated, truncated, info = env.step(-np.ones(4))  # standing still
@@ -228,3 +226,10 @@ def test_import_registers_without_torch():
         "assert g.ENV_ID in gymnasium.registry; g.register()"
     )
     subprocess.run([sys.executable, "-W", "error", "-c", code], check=True)
+
+
+def test_kind_names_match_scenarios():
+    from deepsea_rl.gym_env import _KIND_NAMES
+    from deepsea_rl.scenarios import KIND_IDS
+
+    assert _KIND_NAMES == {v: k for k, v in KIND_IDS.items()}  # torch-free copy must not drift

@@ -194,13 +194,13 @@ def test_layouts_and_episode_loop():
     env.max_steps = 30
     rng = np.random.default_rng(1)
     obs = env.reset(seed=11)
-    for t in range(1, 31):
+    for _ in range(30):
         obs, reward, done, info = env.step(rng.uniform(-1, 1, size=4))
         assert obs.shape == (12,) and np.all(np.abs(obs) <= 1.0) and np.isfinite(reward)
         assert max(abs(s) for s in info["slip"]) <= 1.0
         if done:
             break
-    assert done and (info["truncated"] == (t == 30)) and info["event"] is not None
+    assert done and (info["truncated"] == (env.steps == 30)) and info["event"] is not None
 
 
 def test_same_constants_as_env():

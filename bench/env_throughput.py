@@ -1,0 +1,420 @@
+"""Throughput of the batched ``MiningEnv`` against a per-episode NumPy/Python reference.
+
+Measures, in one run and on the same machine:
+
+* ``env``: env control steps per second of :class:`deepsea_rl.env.MiningEnv` (scenario ``dte``,
+  pre-generated random actions, an ``env.step_and_maybe_reset`` loop so partial auto-resets are
+  included), eager and with ``MiningEnv(compile=True)`` (``torch.compile`` of the physics);
+* ``physics``: the pure physics core :func:`deepsea_rl.dynamics.control_step` alone (pre-generated
+  commands, xi and resistance), eager and compiled, so env overhead vs physics is visible;
+* ``reference``: :class:`numpy_reference.ReferenceMiningEnv` (one episode at a time, as many
+  episodes back to back as fit in the time budget), full env step and physics only.
+
+One control step = 10 physics substeps (0.5 s of simulated time). "steps/s" always counts env
+control steps (a batched call on ``num_envs`` envs counts ``num_envs`` steps). Each figure is the
+median of ``--repeats`` timed windows of ``--seconds`` each, after a warm-up. The machines are
+shared and noisy: read the ratios (batched / reference, measured in the same run), not the
+absolute numbers.
+
+Usage::
+
+    PYTHONPATH=. .venv/bin/python bench/env_throughput.py --sizes 1 64 1024 4096 --seconds 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import importlib.util
+import json
+import math
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+if importlib.util.find_spec("deepsea_rl") is None:  # running from a checkout, not installed
+    sys.path.append(str(ROOT))
+
+from numpy_reference import ReferenceMiningEnv  # noqa: E402
+
+from deepsea_rl.config import EnvConfig  # noqa: E402
+from deepsea_rl.dynamics import (  # noqa: E402
+    DynamicsParams,
+    PhysicsConstants,
+    control_step,
+    draw_step_noise,
+    initial_state,
+)
+from deepsea_rl.env import MiningEnv  # noqa: E402
+
+SCENARIO = "dte"
+NUM_ACTION_BATCHES = 16  # pre-generated random inputs, cycled
+
+
+# ---------------------------------------------------------------------- timing
+def time_windows(step: Callable[[], None], seconds: float, repeats: int) -> list[float]:
+    """Call ``step`` in ``repeats`` windows of about ``seconds`` each; calls/s per window."""
+    rates = []
+    for _ in range(repeats):
+        calls = 0
+        start = time.perf_counter()
+        deadline = start + seconds
+        while True:
+            step()
+            calls += 1
+            now = time.perf_counter()
+            if now >= deadline:
+                break
+        rates.append(calls / (now - start))
+    return rates
+
+
+def warm_up(step: Callable[[], None], seconds: float, min_calls: int = 3) -> float:
+    """First call (compilation happens here) timed alone, then ``seconds`` of warm-up calls.
+
+    Returns the duration of the first call (s).
+    """
+    start = time.perf_counter()
+    step()
+    first = time.perf_counter() - start
+    deadline = time.perf_counter() + seconds
+    calls = 1
+    while calls < min_calls or time.perf_counter() < deadline:
+        step()
+        calls += 1
+    return first
+
+
+# ---------------------------------------------------------------------- measurements
+def bench_reference(seconds: float, repeats: int, warmup: float, seed: int = 0) -> dict:
+    """Reference env steps/s (episodes back to back, resets included) and physics-only steps/s."""
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-1.0, 1.0, size=(NUM_ACTION_BATCHES, 4))
+    env = ReferenceMiningEnv(SCENARIO, seed=seed)
+    env.reset()
+    counter = {"i": 0, "episodes": 0}
+
+    def env_step() -> None:
+        i = counter["i"]
+        counter["i"] = i + 1
+        _, _, done, _ = env.step(actions[i % NUM_ACTION_BATCHES])
+        if done:
+            env.reset()
+            counter["episodes"] += 1
+
+    warm_up(env_step, warmup)
+    counter["i"] = counter["episodes"] = 0
+    env_rates = time_windows(env_step, seconds, repeats)
+    steps, episodes = counter["i"], counter["episodes"]
+
+    # physics only: pre-drawn commands, xi and resistance, like the torch physics measurement
+    wmax = env.wheel_speed_max
+    cmds = (wmax * (actions + 1.0) / 2.0).tolist()
+    draws = [env.draw_step_noise() for _ in range(NUM_ACTION_BATCHES)]
+    phys = ReferenceMiningEnv(SCENARIO, seed=seed)
+    phys.reset()
+
+    def physics_step() -> None:
+        i = counter["i"]
+        counter["i"] = i + 1
+        xi, resistance = draws[i % NUM_ACTION_BATCHES]
+        phys.advance(cmds[i % NUM_ACTION_BATCHES], xi, resistance)
+
+    warm_up(physics_step, warmup)
+    physics_rates = time_windows(physics_step, seconds, repeats)
+    return {
+        "env_repeats": env_rates,
+        "env_steps_per_s": statistics.median(env_rates),
+        "episodes_completed": episodes,
+        "steps_timed": steps,
+        "physics_repeats": physics_rates,
+        "physics_steps_per_s": statistics.median(physics_rates),
+    }
+
+
+def stagger_step_counters(env: MiningEnv, generator: torch.Generator) -> bool:
+    """Spread the envs' step counters over [0, max_steps) so timeouts (and auto-resets) arrive
+    at the steady-state rate of a long-running collector, not all at step 600.
+
+    Touches ``MiningEnv._steps`` (private); returns False (and changes nothing) if it is absent.
+    """
+    steps = getattr(env, "_steps", None)
+    if not isinstance(steps, torch.Tensor):
+        return False
+    env._steps = torch.randint(
+        0, env.config.max_steps, steps.shape, generator=generator, dtype=steps.dtype
+    ).to(steps.device)
+    return True
+
+
+def bench_env(
+    num_envs: int, compiled: bool, seconds: float, repeats: int, warmup: float, stagger: bool
+) -> dict:
+    """``MiningEnv`` env steps/s with a ``step_and_maybe_reset`` loop on random actions."""
+    gen = torch.Generator().manual_seed(1234 + num_envs)
+    start = time.perf_counter()
+    env = MiningEnv(EnvConfig(scenario=SCENARIO, num_envs=num_envs), seed=0, compile=compiled)
+    td = env.reset()
+    build_s = time.perf_counter() - start
+    staggered = stagger and stagger_step_counters(env, gen)
+    actions = torch.rand(NUM_ACTION_BATCHES, num_envs, 4, generator=gen) * 2.0 - 1.0
+    state = {"td": td, "i": 0, "done": torch.zeros((), dtype=torch.int64)}
+
+    def step() -> None:
+        i = state["i"]
+        state["i"] = i + 1
+        td = state["td"]
+        td.set("action", actions[i % NUM_ACTION_BATCHES])
+        out, state["td"] = env.step_and_maybe_reset(td)
+        state["done"] += out.get(("next", "done")).sum()
+
+    first = warm_up(step, warmup)
+    state["i"] = 0
+    state["done"].zero_()
+    rates = time_windows(step, seconds, repeats)
+    calls, done = state["i"], int(state["done"])
+    return {
+        "batched_calls_per_s": statistics.median(rates),
+        "steps_per_s": statistics.median(rates) * num_envs,
+        "repeats_steps_per_s": [r * num_envs for r in rates],
+        "first_call_s": first,
+        "build_and_reset_s": build_s,
+        "episodes_ended_per_1k_steps": 1000.0 * done / max(1, calls * num_envs),
+        "staggered_step_counters": staggered,
+    }
+
+
+def bench_physics(
+    num_envs: int,
+    fn: Callable,
+    seconds: float,
+    repeats: int,
+    warmup: float,
+) -> dict:
+    """Pure ``control_step`` env steps/s with pre-generated commands, xi and resistance."""
+    gen = torch.Generator().manual_seed(4321 + num_envs)
+    params = DynamicsParams()
+    c = PhysicsConstants.from_params(params)
+    f_rand = torch.rand(num_envs, generator=gen) * params.soil.random_resistance_max
+    draws = [draw_step_noise(num_envs, params, f_rand, gen) for _ in range(NUM_ACTION_BATCHES)]
+    wmax = params.robot.wheel_speed_max
+    cmds = wmax * torch.rand(NUM_ACTION_BATCHES, num_envs, 4, generator=gen)
+    state = {"s": initial_state(num_envs), "i": 0}
+
+    def step() -> None:
+        i = state["i"] % NUM_ACTION_BATCHES
+        state["i"] += 1
+        xi, resistance = draws[i]
+        state["s"] = fn(state["s"], cmds[i], xi, resistance, c)
+
+    first = warm_up(step, warmup)
+    rates = time_windows(step, seconds, repeats)
+    if not bool(torch.isfinite(state["s"].speed).all()):
+        raise RuntimeError(f"physics produced non-finite speeds at num_envs={num_envs}")
+    return {
+        "batched_calls_per_s": statistics.median(rates),
+        "steps_per_s": statistics.median(rates) * num_envs,
+        "repeats_steps_per_s": [r * num_envs for r in rates],
+        "first_call_s": first,
+    }
+
+
+# ---------------------------------------------------------------------- report
+def machine_info() -> dict:
+    model = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:
+        usable = os.cpu_count()
+    return {
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "cpu_model": model,
+        "cpu_count": os.cpu_count(),
+        "cpus_usable": usable,
+        "torch_threads": torch.get_num_threads(),
+        "torch_interop_threads": torch.get_num_interop_threads(),
+        "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
+    }
+
+
+def fmt_rate(x: float) -> str:
+    return f"{x:,.0f}" if x >= 100 else f"{x:,.1f}"
+
+
+def print_table(rows: list[dict], ref: dict) -> None:
+    print()
+    print(
+        "reference (bench/numpy_reference.py, one episode at a time, float64 Python): "
+        f"env {fmt_rate(ref['env_steps_per_s'])} steps/s, "
+        f"physics only {fmt_rate(ref['physics_steps_per_s'])} steps/s"
+    )
+    print(
+        "x ref: env rows vs the reference env step, physics rows vs the reference physics; "
+        "phys %: share of the env step time spent in physics (same mode)"
+    )
+    header = (
+        f"{'num_envs':>8}  {'mode':<17} {'steps/s':>12} {'x ref':>9} {'calls/s':>10} "
+        f"{'phys %':>7} {'1st call s':>10}"
+    )
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        share = f"{100 * r['physics_share']:.0f}%" if r.get("physics_share") is not None else ""
+        print(
+            f"{r['num_envs']:>8}  {r['mode']:<17} {fmt_rate(r['steps_per_s']):>12} "
+            f"{r['ratio_vs_reference']:>9.2f} {r['batched_calls_per_s']:>10.1f} {share:>7} "
+            f"{r['first_call_s']:>10.2f}"
+        )
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 4096], help="num_envs")
+    p.add_argument("--seconds", type=float, default=2.0, help="length of one timed window (s)")
+    p.add_argument("--repeats", type=int, default=3, help="timed windows per figure (median)")
+    p.add_argument("--warmup", type=float, default=0.5, help="warm-up after the first call (s)")
+    p.add_argument(
+        "--compile",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="--compile: compiled only; --no-compile: eager only; default: both",
+    )
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument(
+        "--stagger",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="spread env step counters so timeouts/auto-resets occur at the steady-state rate",
+    )
+    p.add_argument(
+        "--json",
+        type=Path,
+        default=HERE / "results" / "env_throughput.json",
+        help="where to write the results (default: bench/results/env_throughput.json)",
+    )
+    args = p.parse_args(argv)
+    if any(n < 1 for n in args.sizes):
+        p.error(f"--sizes must be >= 1, got {args.sizes}")
+    if not (math.isfinite(args.seconds) and args.seconds > 0) or args.repeats < 1:
+        p.error("--seconds must be > 0 and --repeats >= 1")
+    if args.threads is not None and args.threads < 1:
+        p.error("--threads must be >= 1")
+    return args
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parse_args(argv)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    modes = {None: [False, True], True: [True], False: [False]}[args.compile]
+    if True in modes:  # one static-shape graph per size for env and physics: raise the limit
+        cfg = torch._dynamo.config
+        for name in ("recompile_limit", "cache_size_limit"):
+            if hasattr(cfg, name):
+                setattr(cfg, name, max(getattr(cfg, name), 8 * len(args.sizes) + 8))
+    info = machine_info()
+    print(
+        f"deepsea_rl env throughput: scenario {SCENARIO}, torch {info['torch']}, "
+        f"{info['torch_threads']} torch threads, {info['cpus_usable']}/{info['cpu_count']} CPUs "
+        f"({info['cpu_model']})"
+    )
+    print(
+        "one control step = 10 physics substeps (dt 0.05 s, 0.5 s simulated); steps/s = env "
+        "control steps per second summed over the batch (num_envs x batched calls/s)"
+    )
+    print(
+        f"median of {args.repeats} x {args.seconds:g} s windows; shared machine: compare "
+        "ratios, not absolute numbers",
+        flush=True,
+    )
+
+    t_start = time.perf_counter()
+    ref = bench_reference(args.seconds, args.repeats, args.warmup)
+    print(f"  reference: env {fmt_rate(ref['env_steps_per_s'])} steps/s", file=sys.stderr)
+    compiled_physics = torch.compile(control_step, dynamic=False) if True in modes else None
+    rows = []
+    for n in args.sizes:
+        env_rows, phys_rows = {}, {}
+        for compiled in modes:
+            name = "compiled" if compiled else "eager"
+            r = bench_env(n, compiled, args.seconds, args.repeats, args.warmup, args.stagger)
+            env_rows[name] = {"num_envs": n, "mode": f"env {name}", "kind": "env", **r}
+            print(f"  n={n} env {name}: {fmt_rate(r['steps_per_s'])} steps/s", file=sys.stderr)
+        for compiled in modes:
+            name = "compiled" if compiled else "eager"
+            fn = compiled_physics if compiled else control_step
+            r = bench_physics(n, fn, args.seconds, args.repeats, args.warmup)
+            phys_rows[name] = {"num_envs": n, "mode": f"physics {name}", "kind": "physics", **r}
+            print(f"  n={n} physics {name}: {fmt_rate(r['steps_per_s'])} steps/s", file=sys.stderr)
+        for name, r in env_rows.items():
+            r["compiled"] = name == "compiled"
+            r["ratio_vs_reference"] = r["steps_per_s"] / ref["env_steps_per_s"]
+            r["physics_share"] = r["steps_per_s"] / phys_rows[name]["steps_per_s"]
+            rows.append(r)
+        for name, r in phys_rows.items():
+            r["compiled"] = name == "compiled"
+            r["ratio_vs_reference"] = r["steps_per_s"] / ref["physics_steps_per_s"]
+            rows.append(r)
+    # the reference again at the end: a drift check on a shared machine
+    ref_end = bench_reference(args.seconds, args.repeats, args.warmup, seed=1)
+    drift = ref_end["env_steps_per_s"] / ref["env_steps_per_s"] - 1.0
+
+    print_table(rows, ref)
+    print(
+        f"\nreference re-measured at the end: env {fmt_rate(ref_end['env_steps_per_s'])} "
+        f"steps/s ({100 * drift:+.0f}% drift; ratios above use the first measurement)"
+    )
+    info_end = os.getloadavg() if hasattr(os, "getloadavg") else None
+    result = {
+        "benchmark": "env_throughput",
+        "timestamp": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "machine": {**info, "load_average_end": info_end},
+        "settings": {
+            "scenario": SCENARIO,
+            "sizes": args.sizes,
+            "seconds": args.seconds,
+            "repeats": args.repeats,
+            "warmup_s": args.warmup,
+            "modes": ["compiled" if m else "eager" for m in modes],
+            "stagger_step_counters": args.stagger,
+            "substeps_per_control_step": EnvConfig().robot.substeps,
+            "unit": "env control steps per second, summed over the batch",
+        },
+        "reference": ref,
+        "reference_end": ref_end,
+        "reference_drift": drift,
+        "results": rows,
+        "total_wall_s": time.perf_counter() - t_start,
+    }
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.json.with_suffix(args.json.suffix + ".tmp")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    tmp.replace(args.json)
+    print(f"wrote {args.json}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,626 @@
+"""Classical (non-learned) controller: line-of-sight guidance + dynamic-window obstacle avoidance.
+
+What a practitioner would fly instead of a DRL actor (see ``docs/classical_baseline.md``):
+
+1. **Line-of-sight heading controller.** A PD law on the heading error ``e`` (rad, positive =
+   turn left / counter-clockwise) and the measured yaw rate ``ω`` gives a side differential
+   ``s = clip(k_p e - k_d ω, ±s_max)``; the outer side runs at the cruise command, the inner
+   side at ``cruise - |s|`` (both tracks of a side get the same command, clipped at -1, i.e. a
+   stopped track: tracks never reverse).
+2. **Dynamic-window search over headings.** Each step, ``C`` candidate heading set-points
+   ``θ_j = bearing(target) + δ_j`` are rolled forward for ``horizon_s`` seconds through the same
+   PD law and a kinematic unicycle model of the robot (steady-state ``(v, ω)`` of every track
+   command, read off the real :func:`deepsea_rl.dynamics.control_step` at construction,
+   first-order lags ``tau_speed`` / ``tau_yaw``). Each rollout is scored by the cost-to-go from
+   its end point (the shortest path to the target around the inflated obstacle), a quadratic
+   penalty on the clearance shortfall below ``safety_margin``, a hard penalty on predicted
+   contact, and a small preference for ``δ = 0``. The best ``δ`` is then flown by the PD law.
+
+The default :class:`ClassicalPolicy` (``name = "classical"``) is *fair*: it reads only the
+12-value noisy ``"observation"`` the DRL actor sees (D_RT, φ_RT, D_RO, φ_RO, V_L, V_R). The
+observation gives the nearest obstacle's surface point but not its radius, so the planner
+assumes a disc of radius ``assumed_radius`` tangent at that point (it contains any smaller real
+obstacle), shrunk where needed so that it stays ``target_margin`` m clear of the target (the
+generator keeps real obstacles >= 11.4 m clear, so the shrunk disc still contains the real one).
+
+:class:`PrivilegedClassicalPolicy` (``name = "classical_privileged"``, ``privileged = True``)
+runs the same planner on the true pose, target and *all* obstacles of the bound layout (exact
+radii): a diagnostic upper reference, never a fair comparison.
+
+Both are stateless :class:`tensordict.nn.TensorDictModuleBase` modules writing ``"action"`` in
+``[-1, 1]^4`` (order L1 L2 R1 R2), so env resets need no handling.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from deepsea_rl.config import EnvConfig, RobotParams, SoilParams
+from deepsea_rl.dynamics import DynamicsParams, PhysicsConstants, control_step, initial_state
+
+__all__ = [
+    "ClassicalGains",
+    "ClassicalPolicy",
+    "PrivilegedClassicalPolicy",
+    "POLICY_NAMES",
+    "decode_observation",
+    "make_classical_policy",
+    "run_until_done",
+    "save_failures",
+    "load_failures",
+    "steady_state_table",
+]
+
+POLICY_NAMES = ("classical", "classical_privileged")
+
+
+def _default_offsets() -> tuple[float, ...]:
+    pos = (5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0, 75.0, 90.0, 110.0, 135.0)
+    return (0.0, *pos, *(-p for p in pos))
+
+
+@dataclass(frozen=True)
+class ClassicalGains:
+    """Gains of the classical controller (defaults = the tuned values, ``conf/policy``)."""
+
+    # PD heading law -> side differential (action units, 2 = one side stopped)
+    heading_kp: float = 4.0  # per rad of heading error
+    heading_kd: float = 8.0  # per rad/s of yaw rate
+    max_differential: float = 2.0  # |s| cap, in (0, 2]
+    cruise: float = 1.0  # outer-side track command in [-1, 1]
+    slow_angle_deg: float = 60.0  # heading error above which both sides slow down
+    slow_gain: float = 0.0  # command reduction per rad of error beyond slow_angle_deg
+    # obstacle model (fair version)
+    avoid: bool = True  # False = pure line-of-sight path follower
+    assumed_radius: float = 10.0  # m, radius assumed for the observed (radius-less) obstacle
+    min_radius: float = 1.0  # m, floor of the shrunk assumed radius
+    target_slack: float = 1.0  # m, assumed disc kept R_eff + safety_margin + slack off the target
+    # dynamic-window search
+    safety_margin: float = 2.5  # m of surface clearance kept beyond R_eff in rollouts
+    horizon_s: float = 8.0  # s, rollout length
+    rollout_dt: float = 0.5  # s, rollout step
+    clearance_weight: float = 4.0  # cost per m^2 of clearance shortfall below safety_margin
+    contact_penalty: float = 1000.0  # cost of a predicted contact (+ 100 per m of depth)
+    turn_weight: float = 1.0  # cost per rad of heading offset |δ|
+    offsets_deg: tuple[float, ...] = dataclasses.field(default_factory=_default_offsets)
+    # kinematic model
+    tau_speed: float = 0.4  # s, first-order lag of the forward speed
+    tau_yaw: float = 1.0  # s, first-order lag of the yaw rate
+    table_levels: int = 9  # steady-state table resolution per side
+
+    def __post_init__(self) -> None:
+        positive = (
+            "heading_kp",
+            "max_differential",
+            "assumed_radius",
+            "min_radius",
+            "horizon_s",
+            "rollout_dt",
+            "tau_speed",
+            "tau_yaw",
+        )
+        non_negative = (
+            "heading_kd",
+            "slow_angle_deg",
+            "slow_gain",
+            "target_slack",
+            "safety_margin",
+            "clearance_weight",
+            "contact_penalty",
+            "turn_weight",
+        )
+        bad: list[str] = []
+        for name in positive + non_negative:
+            value = getattr(self, name)
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            ok = ok and math.isfinite(value) and (value > 0 if name in positive else value >= 0)
+            if not ok:
+                kind = "positive" if name in positive else "non-negative"
+                bad.append(f"{name}={value!r} (must be a finite {kind} number)")
+        if not bad:
+            if self.max_differential > 2.0:
+                bad.append(f"max_differential={self.max_differential!r} (must be <= 2)")
+            if not -1.0 <= self.cruise <= 1.0:
+                bad.append(f"cruise={self.cruise!r} (must lie in [-1, 1])")
+            if self.min_radius > self.assumed_radius:
+                bad.append(
+                    f"min_radius={self.min_radius!r} (must be <= assumed_radius="
+                    f"{self.assumed_radius!r})"
+                )
+            if self.rollout_dt > self.horizon_s:
+                bad.append(f"rollout_dt={self.rollout_dt!r} (must be <= horizon_s)")
+        if not isinstance(self.avoid, bool):
+            bad.append(f"avoid={self.avoid!r} (must be a bool)")
+        if isinstance(self.table_levels, bool) or not isinstance(self.table_levels, int):
+            bad.append(f"table_levels={self.table_levels!r} (must be an integer >= 3)")
+        elif self.table_levels < 3:
+            bad.append(f"table_levels={self.table_levels!r} (must be an integer >= 3)")
+        try:
+            offsets = tuple(float(v) for v in self.offsets_deg)
+        except (TypeError, ValueError):
+            offsets = ()
+        if not offsets or not all(math.isfinite(v) and abs(v) <= 180.0 for v in offsets):
+            bad.append(f"offsets_deg={self.offsets_deg!r} (must be a non-empty list in [-180, 180])")
+        elif 0.0 not in offsets:
+            bad.append(f"offsets_deg={self.offsets_deg!r} (must contain 0)")
+        else:
+            object.__setattr__(self, "offsets_deg", offsets)
+        if bad:
+            raise ValueError("invalid classical policy gains: " + "; ".join(bad))
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any] | None) -> ClassicalGains:
+        """Build from a mapping, rejecting unknown keys by name."""
+        if data is None:
+            return cls()
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(
+                f"unknown classical policy gain(s) {unknown}; known: {sorted(known)}"
+            )
+        return cls(**dict(data))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (offsets as a list), e.g. for logs and YAML."""
+        out = dataclasses.asdict(self)
+        out["offsets_deg"] = list(self.offsets_deg)
+        return out
+
+
+# --------------------------------------------------------------------------------------------
+# model of the robot used by the planner
+# --------------------------------------------------------------------------------------------
+@functools.lru_cache(maxsize=8)
+def _steady_state_cached(
+    robot_items: tuple, soil_items: tuple, levels: int, seconds: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    robot = RobotParams(**dict(robot_items))
+    soil = SoilParams(**dict(soil_items))
+    params = DynamicsParams(robot=robot, soil=soil)
+    c = PhysicsConstants.from_params(params)
+    grid = torch.linspace(-1.0, 1.0, levels, dtype=torch.float64)
+    a_l, a_r = torch.meshgrid(grid, grid, indexing="ij")
+    a = torch.stack((a_l, a_l, a_r, a_r), dim=-1).reshape(-1, 4)
+    cmd = robot.wheel_speed_max * (a + 1.0) / 2.0
+    n = cmd.shape[0]
+    state = initial_state(n, dtype=torch.float64)
+    xi = torch.full((n, robot.substeps, 4), 0.5 * (robot.xi_low + robot.xi_high), dtype=cmd.dtype)
+    mean_res = 0.5 * soil.random_resistance_max if soil.random_resistance else 0.0
+    res = torch.full((n,), mean_res * robot.mass * robot.gravity, dtype=cmd.dtype)
+    for _ in range(max(1, int(round(seconds / robot.control_dt)))):
+        state = control_step(state, cmd, xi, res, c)
+    v = state.speed.reshape(levels, levels).float()
+    w = state.yaw_rate.reshape(levels, levels).float()
+    return v, w
+
+
+def steady_state_table(
+    robot: RobotParams | None = None,
+    soil: SoilParams | None = None,
+    levels: int = 9,
+    seconds: float = 40.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Steady forward speed and yaw rate ``[levels, levels]`` (index = left, right command).
+
+    Read off the real physics (:func:`control_step`, mean ξ, mean random resistance) after
+    ``seconds`` of holding each side command on the grid ``linspace(-1, 1, levels)``.
+    """
+    robot = robot or RobotParams()
+    soil = soil or SoilParams()
+    items = lambda p: tuple(sorted(dataclasses.asdict(p).items()))  # noqa: E731
+    v, w = _steady_state_cached(items(robot), items(soil), int(levels), float(seconds))
+    return v.clone(), w.clone()
+
+
+def _wrap(a: torch.Tensor) -> torch.Tensor:
+    return a - 2.0 * math.pi * torch.round(a / (2.0 * math.pi))
+
+
+def decode_observation(obs: torch.Tensor, track_gauge: float = 1.88) -> dict[str, torch.Tensor]:
+    """Undo Eq. 9 on ``[..., 12]``: D_RT, D_RO (m), φ_RT, φ_RO (rad), V_L, V_R, v (m/s), ω (rad/s).
+
+    ``detected`` is False where D_RO is saturated at the 30 m detection radius (obs 1.0).
+    Angles follow the env: ``φ = wrap(ψ - bearing)`` (positive = target to the right).
+    """
+    v_left = (obs[..., 4] + 1.0) * 0.5
+    v_right = (obs[..., 5] + 1.0) * 0.5
+    return {
+        "d_rt": (obs[..., 0] + 1.0) * 50.0,
+        "d_ro": (obs[..., 1] + 1.0) * 15.0,
+        "phi_rt": obs[..., 2] * math.pi,
+        "phi_ro": obs[..., 3] * math.pi,
+        "v_left": v_left,
+        "v_right": v_right,
+        "speed": 0.5 * (v_left + v_right),
+        "yaw_rate": (v_right - v_left) / track_gauge,
+        "detected": obs[..., 1] < 1.0 - 1e-4,
+    }
+
+
+def _geodesic(
+    p: torch.Tensor, target: torch.Tensor, centre: torch.Tensor, radius: torch.Tensor
+) -> torch.Tensor:
+    """Shortest path length p -> target around a disc (straight where the segment is clear).
+
+    ``p``, ``target``, ``centre`` [..., 2], ``radius`` [...]; where either end is inside the
+    disc the straight distance is returned.
+    """
+    a = p - centre
+    b = target - centre
+    la, lb = a.norm(dim=-1), b.norm(dim=-1)
+    straight = (target - p).norm(dim=-1)
+    seg = target - p
+    t = ((-a * seg).sum(-1) / (seg * seg).sum(-1).clamp(min=1e-9)).clamp(0.0, 1.0)
+    closest = (a + t.unsqueeze(-1) * seg).norm(dim=-1)
+    outside = (la > radius) & (lb > radius)
+    blocked = outside & (closest < radius)
+    la_s = torch.maximum(la, radius + 1e-6)
+    lb_s = torch.maximum(lb, radius + 1e-6)
+    ta = torch.sqrt((la_s**2 - radius**2).clamp(min=0.0))
+    tb = torch.sqrt((lb_s**2 - radius**2).clamp(min=0.0))
+    cos_g = ((a * b).sum(-1) / (la_s * lb_s)).clamp(-1.0, 1.0)
+    arc = torch.acos(cos_g) - torch.acos(radius / la_s) - torch.acos(radius / lb_s)
+    around = ta + tb + radius * arc.clamp(min=0.0)
+    return torch.where(blocked, around, straight)
+
+
+class _PlannerCore(TensorDictModuleBase):
+    """PD heading law + dynamic-window heading search shared by both classical policies."""
+
+    privileged = False
+    name = "classical"
+
+    def __init__(self, gains: ClassicalGains, env_config: EnvConfig | None = None) -> None:
+        super().__init__()
+        env_config = env_config or EnvConfig()
+        self.gains = gains
+        self.robot = env_config.robot
+        self.detection_radius = float(env_config.detection_radius)
+        v, w = steady_state_table(env_config.robot, env_config.soil, gains.table_levels)
+        self.register_buffer("v_table", v)
+        self.register_buffer("w_table", w)
+        offsets = torch.tensor([math.radians(d) for d in gains.offsets_deg])
+        self.register_buffer("offsets", offsets)
+
+    # ---------------------------------------------------------------- control law
+    def side_commands(
+        self, heading_error: torch.Tensor, yaw_rate: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """PD law: heading error (rad, + = turn left) and yaw rate -> (left, right) commands."""
+        g = self.gains
+        s = (g.heading_kp * heading_error - g.heading_kd * yaw_rate).clamp(
+            -g.max_differential, g.max_differential
+        )
+        slow = g.slow_gain * (heading_error.abs() - math.radians(g.slow_angle_deg)).clamp(min=0.0)
+        outer = (g.cruise - slow).clamp(-1.0, 1.0)
+        inner = (outer - s.abs()).clamp(-1.0, 1.0)
+        left = torch.where(s > 0, inner, outer)
+        right = torch.where(s > 0, outer, inner)
+        return left, right
+
+    def _steady(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Bilinear lookup of the steady (v, ω) table."""
+        n = self.v_table.shape[0]
+        fl = ((left + 1.0) * 0.5 * (n - 1)).clamp(0.0, n - 1 - 1e-6)
+        fr = ((right + 1.0) * 0.5 * (n - 1)).clamp(0.0, n - 1 - 1e-6)
+        il, ir = fl.floor().long(), fr.floor().long()
+        tl, tr = fl - il, fr - ir
+        out = []
+        for table in (self.v_table, self.w_table):
+            t00 = table[il, ir]
+            t01 = table[il, ir + 1]
+            t10 = table[il + 1, ir]
+            t11 = table[il + 1, ir + 1]
+            top = t00 + (t01 - t00) * tr
+            bot = t10 + (t11 - t10) * tr
+            out.append(top + (bot - top) * tl)
+        return out[0], out[1]
+
+    # ---------------------------------------------------------------- planner
+    def plan(
+        self,
+        target: torch.Tensor,
+        obstacles: torch.Tensor,
+        mask: torch.Tensor,
+        speed: torch.Tensor,
+        yaw_rate: torch.Tensor,
+    ) -> torch.Tensor:
+        """Best heading set-point (rad, robot frame) for each row.
+
+        Args:
+            target: [B, 2] target in the robot frame (x forward, y left), m.
+            obstacles: [B, K, 3] (x, y, radius) in the robot frame, m.
+            mask: [B, K] valid obstacles.
+            speed, yaw_rate: [B] current forward speed (m/s) and yaw rate (rad/s).
+        """
+        g = self.gains
+        bsz = target.shape[0]
+        bearing = torch.atan2(target[:, 1], target[:, 0])
+        if not g.avoid or obstacles.shape[1] == 0 or not bool(mask.any()):
+            return bearing
+        rows = mask.any(dim=-1).nonzero().squeeze(-1)
+        if rows.numel() < bsz:  # plan only where an obstacle is known
+            out = bearing.clone()
+            out[rows] = self.plan(
+                target[rows], obstacles[rows], mask[rows], speed[rows], yaw_rate[rows]
+            )
+            return out
+        c = self.offsets.numel()
+        theta = (bearing.unsqueeze(1) + self.offsets).reshape(-1)  # [B*C]
+        rep = lambda t: t.repeat_interleave(c, dim=0)  # noqa: E731
+        v, w = rep(speed), rep(yaw_rate)
+        x = torch.zeros_like(v)
+        y = torch.zeros_like(v)
+        psi = torch.zeros_like(v)
+        obs = rep(obstacles)  # [B*C, K, 3]
+        valid = rep(mask)
+        reach = self.robot.effective_radius
+        min_clear = torch.full_like(v, math.inf)
+        dt = g.rollout_dt
+        av = math.exp(-dt / g.tau_speed)
+        aw = math.exp(-dt / g.tau_yaw)
+        for _ in range(max(1, int(round(g.horizon_s / dt)))):
+            left, right = self.side_commands(_wrap(theta - psi), w)
+            vss, wss = self._steady(left, right)
+            v = vss + (v - vss) * av
+            w = wss + (w - wss) * aw
+            mid = psi + 0.5 * dt * w
+            x = x + dt * v * torch.cos(mid)
+            y = y + dt * v * torch.sin(mid)
+            psi = psi + dt * w
+            p = torch.stack((x, y), dim=-1)
+            surf = (obs[..., :2] - p.unsqueeze(1)).norm(dim=-1) - obs[..., 2] - reach
+            surf = torch.where(valid, surf, math.inf).min(dim=-1).values
+            min_clear = torch.minimum(min_clear, surf)
+        p_end = torch.stack((x, y), dim=-1)
+        tgt = rep(target)
+        infl = obs[..., 2] + reach + g.safety_margin
+        ctg = _geodesic(p_end.unsqueeze(1), tgt.unsqueeze(1), obs[..., :2], infl)
+        ctg = torch.where(valid, ctg, (tgt - p_end).norm(dim=-1, keepdim=True))
+        ctg = ctg.max(dim=-1).values
+        short = (g.safety_margin - min_clear).clamp(min=0.0)
+        contact = (-min_clear).clamp(min=0.0)
+        cost = (
+            ctg
+            + g.clearance_weight * short**2
+            + torch.where(min_clear < 0, g.contact_penalty + 100.0 * contact, 0.0)
+        ).view(bsz, c) + g.turn_weight * self.offsets.abs()
+        best = cost.argmin(dim=-1)
+        return bearing + self.offsets[best]
+
+    def command(
+        self,
+        target: torch.Tensor,
+        obstacles: torch.Tensor,
+        mask: torch.Tensor,
+        speed: torch.Tensor,
+        yaw_rate: torch.Tensor,
+    ) -> torch.Tensor:
+        """Action [B, 4] in [-1, 1] (L1 L2 R1 R2) from the robot-frame picture."""
+        setpoint = self.plan(target, obstacles, mask, speed, yaw_rate)
+        left, right = self.side_commands(_wrap(setpoint), yaw_rate)
+        return torch.stack((left, left, right, right), dim=-1).clamp(-1.0, 1.0)
+
+
+class ClassicalPolicy(_PlannerCore):
+    """Fair classical controller: reads only ``"observation"``, writes ``"action"``."""
+
+    privileged = False
+    name = "classical"
+    in_keys = ["observation"]
+    out_keys = ["action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get("observation")
+        lead = obs.shape[:-1]
+        flat = obs.reshape(-1, obs.shape[-1]).float()
+        d = decode_observation(flat, self.robot.track_gauge)
+        g = self.gains
+        bt = -d["phi_rt"]
+        target = d["d_rt"].unsqueeze(-1) * torch.stack((torch.cos(bt), torch.sin(bt)), dim=-1)
+        bo = -d["phi_ro"]
+        u = torch.stack((torch.cos(bo), torch.sin(bo)), dim=-1)
+        surface = d["d_ro"].unsqueeze(-1) * u
+        # Largest disc tangent at the surface point that stays target_margin off the target.
+        margin = self.robot.effective_radius + g.safety_margin + g.target_slack
+        rel = target - surface
+        denom = 2.0 * ((u * rel).sum(-1) + margin)
+        bound = ((rel * rel).sum(-1) - margin**2) / denom.clamp(min=1e-6)
+        bound = torch.where(denom > 1e-6, bound, torch.full_like(bound, math.inf))
+        radius = bound.clamp(max=g.assumed_radius).clamp(min=g.min_radius)
+        centre = surface + radius.unsqueeze(-1) * u
+        obstacles = torch.cat((centre, radius.unsqueeze(-1)), dim=-1).unsqueeze(1)
+        action = self.command(
+            target, obstacles, d["detected"].unsqueeze(-1), d["speed"], d["yaw_rate"]
+        )
+        tensordict.set("action", action.reshape(*lead, 4).to(obs.dtype))
+        return tensordict
+
+
+class PrivilegedClassicalPolicy(_PlannerCore):
+    """Diagnostic variant on TRUE state: ``"pose"``, ``"target"``, ``"speed"``, ``"yaw_rate"``
+    and every obstacle (exact radius) of the bound layout. ``privileged = True``: not a fair
+    baseline. Bind the env (or a callable returning its current ``Layout``) before use."""
+
+    privileged = True
+    name = "classical_privileged"
+    in_keys = ["pose", "target", "speed", "yaw_rate"]
+    out_keys = ["action"]
+
+    def __init__(self, gains: ClassicalGains, env_config: EnvConfig | None = None, env=None):
+        super().__init__(gains, env_config)
+        self._env = env
+
+    def bind(self, env) -> PrivilegedClassicalPolicy:
+        """Read obstacles from ``env.layout`` (a ``MiningEnv``) from now on."""
+        self._env = env
+        return self
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self._env is None:
+            raise RuntimeError("classical_privileged needs an env: call policy.bind(env) first")
+        layout = self._env.layout
+        pose = tensordict.get("pose").float()
+        tgt = tensordict.get("target").float()
+        speed = tensordict.get("speed").float().reshape(-1)
+        yaw_rate = tensordict.get("yaw_rate").float().reshape(-1)
+        cos_h, sin_h = torch.cos(pose[:, 2]), torch.sin(pose[:, 2])
+
+        def to_robot(xy: torch.Tensor) -> torch.Tensor:
+            dx = xy[..., 0] - pose[:, 0].view(-1, *([1] * (xy.dim() - 2)))
+            dy = xy[..., 1] - pose[:, 1].view(-1, *([1] * (xy.dim() - 2)))
+            ch = cos_h.view(-1, *([1] * (xy.dim() - 2)))
+            sh = sin_h.view(-1, *([1] * (xy.dim() - 2)))
+            return torch.stack((ch * dx + sh * dy, -sh * dx + ch * dy), dim=-1)
+
+        obs = layout.obstacles.to(pose)
+        obstacles = torch.cat((to_robot(obs[..., :2]), obs[..., 2:3]), dim=-1)
+        mask = layout.obstacle_mask.to(pose.device)
+        action = self.command(to_robot(tgt), obstacles, mask, speed, yaw_rate)
+        tensordict.set("action", action)
+        return tensordict
+
+
+def _to_plain(cfg: Any) -> dict[str, Any]:
+    if cfg is None:
+        return {}
+    if hasattr(cfg, "_metadata"):  # OmegaConf DictConfig
+        from omegaconf import OmegaConf
+
+        cfg = OmegaConf.to_container(cfg, resolve=True)
+    if not isinstance(cfg, Mapping):
+        raise ValueError(f"classical policy config must be a mapping, got {cfg!r}")
+    return dict(cfg)
+
+
+def make_classical_policy(
+    cfg: Mapping[str, Any] | None = None,
+    *,
+    env_config: EnvConfig | Mapping | None = None,
+    env=None,
+) -> _PlannerCore:
+    """Build the classical controller from a ``conf/policy/classical.yaml``-style mapping.
+
+    ``name`` selects ``classical`` (fair, observation only; default) or ``classical_privileged``
+    (true state; needs ``env`` or a later ``policy.bind(env)``); every other key is a
+    :class:`ClassicalGains` field. ``env_config`` (default: ``env.config`` or SPEC defaults)
+    supplies the robot/soil model of the planner. Bad or unknown gains raise ``ValueError``.
+    """
+    data = _to_plain(cfg)
+    name = data.pop("name", "classical")
+    if name not in POLICY_NAMES:
+        raise ValueError(f"unknown classical policy name {name!r}; choose one of {POLICY_NAMES}")
+    gains = ClassicalGains.from_mapping(data)
+    if env_config is None and env is not None:
+        env_config = env.config
+    if env_config is not None and not isinstance(env_config, EnvConfig):
+        env_config = EnvConfig.from_dict(env_config)
+    if name == "classical":
+        return ClassicalPolicy(gains, env_config)
+    return PrivilegedClassicalPolicy(gains, env_config, env=env)
+
+
+# --------------------------------------------------------------------------------------------
+# episode runner and failure archive (tests, bench, inspection)
+# --------------------------------------------------------------------------------------------
+@torch.no_grad()
+def run_until_done(env, policy, max_steps: int | None = None) -> dict[str, torch.Tensor]:
+    """Run one episode per env (from ``env.reset()``) until every env is done once.
+
+    Steps after an env's first ``done`` are ignored. Returns per-env tensors [num_envs]:
+    ``goal``, ``collision``, ``timeout`` (bool), ``steps`` (int), ``mean_abs_y`` (m, mean |y| of
+    the true position over the episode's steps), ``mean_speed`` (m/s), ``min_clearance``
+    (m, true obstacle surface distance minus R_eff, min over the episode), and ``xy``
+    [num_envs, T, 2] the true trajectory (NaN after the end).
+    """
+    n = env.batch_size[0]
+    td = env.reset()
+    done = torch.zeros(n, dtype=torch.bool, device=env.device)
+    out = {k: torch.zeros(n, dtype=torch.bool, device=env.device) for k in EVENTS}
+    steps = torch.zeros(n, dtype=torch.long, device=env.device)
+    sum_y = torch.zeros(n, device=env.device)
+    sum_v = torch.zeros(n, device=env.device)
+    min_clear = torch.full((n,), math.inf, device=env.device)
+    reach = env.config.robot.effective_radius
+    xy = []
+    limit = max_steps or int(env.layout.max_steps.max()) + 1
+    for _ in range(limit):
+        td = env.step(policy(td))["next"]
+        active = ~done
+        pose = td.get("pose")
+        steps += active.long()
+        sum_y += torch.where(active, pose[:, 1].abs(), 0.0)
+        sum_v += torch.where(active, td.get("speed").squeeze(-1), 0.0)
+        clear = td.get("obstacle_distance").squeeze(-1) - reach
+        min_clear = torch.where(active, torch.minimum(min_clear, clear), min_clear)
+        xy.append(torch.where(active.unsqueeze(-1), pose[:, :2], math.nan))
+        ev = td.get("events")
+        for k in EVENTS:
+            out[k] |= active & ev.get(k).squeeze(-1)
+        done |= td.get("done").squeeze(-1)
+        if bool(done.all()):
+            break
+    cnt = steps.clamp(min=1).float()
+    return {
+        **out,
+        "steps": steps,
+        "mean_abs_y": sum_y / cnt,
+        "mean_speed": sum_v / cnt,
+        "min_clearance": min_clear,
+        "xy": torch.stack(xy, dim=1),
+    }
+
+
+EVENTS = ("goal", "collision", "timeout")
+
+
+def save_failures(layout, failed_mask: torch.Tensor, path: str | Path, **extra) -> int:
+    """Save the Layout rows where ``failed_mask`` is True (and per-row ``extra`` tensors).
+
+    Written with ``torch.save`` as a plain dict of tensors (``start``, ``waypoints``,
+    ``num_waypoints``, ``obstacles``, ``obstacle_mask``, ``max_steps``, ``kind`` + extras);
+    reload with :func:`load_failures`. Returns the number of rows saved.
+    """
+    mask = failed_mask.reshape(-1).to(torch.bool).cpu()
+    rows = layout[mask.to(layout.start.device)].cpu()
+    data = {f: getattr(rows, f).clone() for f in _LAYOUT_FIELDS}
+    for k, v in extra.items():
+        data[k] = torch.as_tensor(v).cpu()[mask].clone()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(data, path)
+    return int(mask.sum())
+
+
+_LAYOUT_FIELDS = (
+    "start",
+    "waypoints",
+    "num_waypoints",
+    "obstacles",
+    "obstacle_mask",
+    "max_steps",
+    "kind",
+)
+
+
+def load_failures(path: str | Path):
+    """Reload :func:`save_failures` output: ``(Layout, extras dict)``."""
+    from deepsea_rl.scenarios import Layout
+
+    data = torch.load(Path(path), weights_only=True)
+    n = data["start"].shape[0]
+    layout = Layout(**{f: data[f] for f in _LAYOUT_FIELDS}, batch_size=[n])
+    return layout, {k: v for k, v in data.items() if k not in _LAYOUT_FIELDS}
+
+

@@ -1,0 +1,304 @@
+"""Policies the evaluation protocols can run, behind the actor's interface.
+
+Every policy is a TensorDict module: it reads ``"observation"`` ``[B, 12]`` (and, if it says so in
+its ``in_keys``, privileged keys such as ``"pose"``, ``"target"`` or ``("layout", "obstacles")``
+that the evaluation rollout also puts in the tensordict) and writes ``"action"`` ``[B, 4]`` in
+``[-1, 1]`` (tracks L1 L2 R1 R2). A policy may define ``bind_env(env)``; the rollout calls it
+once, after the reset, with the :class:`~deepsea_rl.env.MiningEnv` it will drive (each env of
+that batch runs exactly one episode, so this is also the place to reset any controller state).
+
+:func:`load_policy` turns a *spec* into such a module:
+
+* a registered name: ``"straight"`` (full command on every track, ``a = +1``), ``"classical"``
+  (the classical baseline of :mod:`deepsea_rl.baselines.classical`, imported lazily) or any name
+  added with :func:`register_policy`;
+* a training checkpoint (``deepsea_rl.checkpoint/1`` dict, see :mod:`deepsea_rl.checkpoint`);
+* an exported actor file: a pickled ``nn.Module`` / ``TensorDictModule`` (``torch.save(actor)``),
+  a TorchScript module (``torch.jit.save``) or a ``torch.export`` program (``.pt2``);
+* a mapping ``{"name": ..., **options}`` (the Hydra ``policy`` group); ``name: checkpoint``
+  takes the file from ``path``.
+
+Every loaded policy carries ``policy.policy_info``: a JSON-able dict (``name``, ``kind``,
+``path``, ``privileged_keys``, the checkpoint's training ``config`` if any) that the evaluation
+writes into ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from torch import nn
+
+from deepsea_rl.checkpoint import FORMAT, CheckpointError, load_actor
+
+__all__ = [
+    "PolicyError",
+    "ConstantPolicy",
+    "register_policy",
+    "available_policies",
+    "load_policy",
+    "policy_info",
+]
+
+ACTION_DIM = 4
+OBS_DIM = 12
+CHECKPOINT_SUFFIXES = (".pt", ".pth", ".ckpt", ".pt2")
+
+
+class PolicyError(ValueError):
+    """A policy spec names no known policy, or the policy cannot be built."""
+
+
+class ConstantPolicy(TensorDictModuleBase):
+    """Scripted policy holding one action on every track (``straight``: ``value = +1``)."""
+
+    def __init__(self, value: float | list[float] = 1.0) -> None:
+        super().__init__()
+        action = torch.as_tensor(value, dtype=torch.float32).flatten()
+        if action.numel() == 1:
+            action = action.expand(ACTION_DIM).clone()
+        if action.numel() != ACTION_DIM or not bool(torch.isfinite(action).all()):
+            raise PolicyError(f"constant action must be 1 or {ACTION_DIM} finite numbers: {value}")
+        if bool((action.abs() > 1).any()):
+            raise PolicyError(f"constant action must lie in [-1, 1], got {action.tolist()}")
+        self.register_buffer("value", action)
+        self.in_keys = ["observation"]
+        self.out_keys = ["action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get("observation")
+        tensordict.set("action", self.value.to(obs.device).expand(*obs.shape[:-1], ACTION_DIM))
+        return tensordict
+
+
+def _straight(cfg: Mapping[str, Any]) -> TensorDictModuleBase:
+    return ConstantPolicy(cfg.get("value", 1.0))
+
+
+def _classical(cfg: Mapping[str, Any]) -> TensorDictModuleBase:
+    try:
+        from deepsea_rl.baselines.classical import make_classical_policy
+    except Exception as exc:  # ImportError, or an error inside the baseline module
+        raise PolicyError(
+            "policy 'classical' is unavailable: importing "
+            "deepsea_rl.baselines.classical.make_classical_policy failed "
+            f"({type(exc).__name__}: {exc})"
+        ) from None
+    return make_classical_policy(dict(cfg))
+
+
+_REGISTRY: dict[str, Callable[[Mapping[str, Any]], TensorDictModuleBase]] = {
+    "straight": _straight,
+    "classical": _classical,
+}
+
+
+def register_policy(
+    name: str, factory: Callable[[Mapping[str, Any]], TensorDictModuleBase], overwrite: bool = False
+) -> None:
+    """Register ``factory(cfg) -> policy`` under ``name`` (``cfg``: the spec's other options)."""
+    if not isinstance(name, str) or not name or name == "checkpoint":
+        raise PolicyError(f"policy name must be a non-empty string other than 'checkpoint': {name!r}")
+    if name in _REGISTRY and not overwrite:
+        raise PolicyError(f"policy {name!r} is already registered (pass overwrite=True)")
+    if not callable(factory):
+        raise PolicyError(f"policy factory for {name!r} must be callable, got {factory!r}")
+    _REGISTRY[name] = factory
+
+
+def available_policies() -> list[str]:
+    """Registered policy names (plus ``checkpoint``, which takes a file)."""
+    return sorted(_REGISTRY) + ["checkpoint"]
+
+
+def policy_info(policy: nn.Module) -> dict[str, Any]:
+    """The ``policy_info`` dict of a loaded policy (a minimal one for a bare module)."""
+    info = getattr(policy, "policy_info", None)
+    if isinstance(info, dict):
+        return info
+    return {"name": type(policy).__name__, "kind": "module", "privileged_keys": _privileged(policy)}
+
+
+def _privileged(policy: nn.Module) -> list[str]:
+    keys = getattr(policy, "in_keys", ["observation"]) or ["observation"]
+    out = []
+    for key in keys:
+        name = "/".join(key) if isinstance(key, tuple) else str(key)
+        if name != "observation":
+            out.append(name)
+    return out
+
+
+def _finish(policy: nn.Module, info: dict[str, Any]) -> nn.Module:
+    info = {"privileged_keys": _privileged(policy), **info}
+    policy.policy_info = info
+    return policy.eval()
+
+
+def _wrap_module(module: nn.Module) -> TensorDictModuleBase:
+    if isinstance(module, TensorDictModuleBase):
+        return module
+    return TensorDictModule(module, in_keys=["observation"], out_keys=["action"])
+
+
+def _check_module_io(policy: nn.Module, path: Path) -> None:
+    """Run the module once on a dummy observation; it must write a finite [1, 4] action."""
+    from tensordict import TensorDict
+
+    td = TensorDict({"observation": torch.zeros(1, OBS_DIM)}, batch_size=[1])
+    try:
+        with torch.no_grad():
+            out = policy(td)
+        action = (out if out is not None else td).get("action")
+    except Exception as exc:
+        raise CheckpointError(
+            f"exported actor {str(path)!r} does not map a [1, {OBS_DIM}] observation to an "
+            f"action ({type(exc).__name__}: {exc})"
+        ) from None
+    if tuple(action.shape) != (1, ACTION_DIM):
+        raise CheckpointError(
+            f"exported actor {str(path)!r} writes an action of shape {tuple(action.shape)}, "
+            f"expected (1, {ACTION_DIM})"
+        )
+
+
+def _load_file(path: Path) -> nn.Module:
+    """A checkpoint or exported actor file -> policy module (``CheckpointError`` if neither)."""
+    if path.is_dir():
+        path = _find_checkpoint(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {str(path)!r} does not exist or is not a file")
+    if path.suffix == ".pt2":
+        try:
+            module = torch.export.load(str(path)).module()
+        except Exception as exc:
+            raise CheckpointError(
+                f"exported program {str(path)!r} could not be loaded ({type(exc).__name__}: {exc})"
+            ) from None
+        policy = _wrap_module(module)
+        _check_module_io(policy, path)
+        return _finish(policy, {"name": path.stem, "kind": "exported", "path": str(path)})
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as load_exc:
+        try:  # a TorchScript archive is not a torch.save pickle
+            module = torch.jit.load(str(path), map_location="cpu")
+        except Exception:
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} could not be read ({type(load_exc).__name__}: "
+                f"{load_exc}); is it a deepsea_rl checkpoint or an exported actor?"
+            ) from None
+        policy = _wrap_module(module)
+        _check_module_io(policy, path)
+        return _finish(policy, {"name": path.stem, "kind": "torchscript", "path": str(path)})
+    if isinstance(data, nn.Module):
+        policy = _wrap_module(data)
+        _check_module_io(policy, path)
+        return _finish(policy, {"name": path.stem, "kind": "exported", "path": str(path)})
+    if isinstance(data, dict) and ("actor" in data or "format" in data):
+        actor = load_actor(path)  # validates format and actor_spec, raises CheckpointError
+        config = data.get("config")
+        info = {
+            "name": "checkpoint",
+            "kind": "checkpoint",
+            "path": str(path.resolve()),
+            "format": FORMAT,
+            "actor_spec": data.get("actor_spec"),
+            "config": _jsonable(config),
+        }
+        for key in ("episode", "episodes", "frames", "env_steps", "updates", "step"):
+            if isinstance(data.get(key), (int, float)):
+                info[key] = data[key]
+        return _finish(actor, info)
+    raise CheckpointError(
+        f"checkpoint {str(path)!r} holds a {type(data).__name__}; expected a deepsea_rl "
+        "checkpoint dict or an exported actor module"
+    )
+
+
+def _find_checkpoint(directory: Path) -> Path:
+    """The checkpoint inside a run directory: ``final``/``last``/``best`` first, else newest."""
+    files = [p for p in directory.rglob("*") if p.suffix in CHECKPOINT_SUFFIXES and p.is_file()]
+    if not files:
+        raise CheckpointError(
+            f"checkpoint directory {str(directory)!r} holds no {'/'.join(CHECKPOINT_SUFFIXES)} file"
+        )
+    for stem in ("final", "last", "latest", "best"):
+        named = [p for p in files if p.stem == stem]
+        if named:
+            return min(named, key=lambda p: len(p.parts))
+    return max(files, key=lambda p: p.stat().st_mtime)
+
+
+def _jsonable(obj: Any) -> Any:
+    """Plain JSON-able copy (OmegaConf containers, tuples, tensors, paths -> basic types)."""
+    if hasattr(obj, "_metadata"):
+        from omegaconf import OmegaConf
+
+        obj = OmegaConf.to_container(obj, resolve=False)
+    if isinstance(obj, Mapping):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, torch.Tensor):
+        return _jsonable(obj.tolist()) if obj.numel() <= 64 else f"<tensor {tuple(obj.shape)}>"
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    return str(obj)
+
+
+def load_policy(spec: str | Path | Mapping[str, Any] | nn.Module) -> nn.Module:
+    """Build the policy a spec names (see the module docstring); in eval mode.
+
+    Raises:
+        PolicyError: unknown name, or the policy's factory failed (message names it).
+        CheckpointError: a file that is missing, unreadable or incompatible (message names it).
+    """
+    if isinstance(spec, nn.Module):
+        return _finish(spec, policy_info(spec))
+    options: dict[str, Any] = {}
+    if isinstance(spec, Mapping) or hasattr(spec, "_metadata"):
+        options = dict(_jsonable(spec))
+        name = options.pop("name", None)
+        if name is None:
+            raise PolicyError(f"policy spec {options} has no 'name'")
+        if name == "checkpoint":
+            path = options.get("path")
+            if path in (None, ""):
+                raise PolicyError(
+                    "policy 'checkpoint' needs a file: pass checkpoint=PATH (or policy.path=PATH)"
+                )
+            return _load_file(Path(str(path)))
+        spec = name
+    if isinstance(spec, Path):
+        return _load_file(spec)
+    if not isinstance(spec, str) or not spec:
+        raise PolicyError(f"policy spec must be a name, a path or a mapping, got {spec!r}")
+    if spec in _REGISTRY:
+        try:
+            policy = _REGISTRY[spec](options)
+        except (PolicyError, CheckpointError):
+            raise
+        except Exception as exc:
+            raise PolicyError(
+                f"policy {spec!r} could not be built from {options} ({type(exc).__name__}: {exc})"
+            ) from None
+        if not isinstance(policy, nn.Module):
+            raise PolicyError(f"policy factory {spec!r} returned {type(policy).__name__}, not a module")
+        info = {"name": spec, "kind": "registered", "options": options}
+        return _finish(policy, {**info, **getattr(policy, "policy_info", {})})
+    path = Path(spec).expanduser()
+    if path.exists() or "/" in spec or path.suffix in CHECKPOINT_SUFFIXES:
+        return _load_file(path)
+    raise PolicyError(
+        f"unknown policy {spec!r}: not a registered name ({', '.join(sorted(_REGISTRY))}) "
+        "and no such checkpoint file"
+    )
