@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import importlib.util
+import inspect
 import json
 import math
 import os
@@ -158,13 +159,35 @@ def stagger_step_counters(env: MiningEnv, generator: torch.Generator) -> bool:
     return True
 
 
+def compile_kwargs() -> dict | None:
+    """Constructor kwargs that make ``MiningEnv`` compile its own step, or None if it can't.
+
+    ``MiningEnv(compile_step=True)`` wraps the pure transition (physics, geometry, reward,
+    observation) in ``torch.compile``. A plain ``compile=`` kwarg is *not* used: TorchRL's
+    ``EnvBase`` metaclass pops it before ``MiningEnv.__init__`` sees it and compiles the whole
+    ``step_and_maybe_reset`` instead (see ``--torchrl-compile``).
+    """
+    if "compile_step" in inspect.signature(MiningEnv.__init__).parameters:
+        return {"compile_step": True}
+    return None
+
+
 def bench_env(
-    num_envs: int, compiled: bool, seconds: float, repeats: int, warmup: float, stagger: bool
+    num_envs: int, mode: str, seconds: float, repeats: int, warmup: float, stagger: bool
 ) -> dict:
-    """``MiningEnv`` env steps/s with a ``step_and_maybe_reset`` loop on random actions."""
+    """``MiningEnv`` env steps/s with a ``step_and_maybe_reset`` loop on random actions.
+
+    ``mode``: 'eager', 'compiled' (``MiningEnv``'s own compiled step) or 'torchrl-compile'
+    (TorchRL's ``compile=True`` env argument: ``torch.compile`` of ``step_and_maybe_reset``).
+    """
     gen = torch.Generator().manual_seed(1234 + num_envs)
+    kwargs = {
+        "eager": {},
+        "compiled": compile_kwargs() or {},
+        "torchrl-compile": {"compile": True},
+    }[mode]
     start = time.perf_counter()
-    env = MiningEnv(EnvConfig(scenario=SCENARIO, num_envs=num_envs), seed=0, compile=compiled)
+    env = MiningEnv(EnvConfig(scenario=SCENARIO, num_envs=num_envs), seed=0, **kwargs)
     td = env.reset()
     build_s = time.perf_counter() - start
     staggered = stagger and stagger_step_counters(env, gen)
@@ -179,7 +202,7 @@ def bench_env(
         out, state["td"] = env.step_and_maybe_reset(td)
         state["done"] += out.get(("next", "done")).sum()
 
-    first = warm_up(step, warmup)
+    first = warm_up(step, warmup, min_calls=3 if mode == "eager" else 20)
     state["i"] = 0
     state["done"].zero_()
     rates = time_windows(step, seconds, repeats)
@@ -192,6 +215,7 @@ def bench_env(
         "build_and_reset_s": build_s,
         "episodes_ended_per_1k_steps": 1000.0 * done / max(1, calls * num_envs),
         "staggered_step_counters": staggered,
+        "constructor_kwargs": sorted(kwargs),
     }
 
 
@@ -301,6 +325,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=None,
         help="--compile: compiled only; --no-compile: eager only; default: both",
     )
+    p.add_argument(
+        "--torchrl-compile",
+        action="store_true",
+        help="also time MiningEnv(compile=True): TorchRL's torch.compile of step_and_maybe_reset",
+    )
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument(
         "--stagger",
@@ -328,12 +357,14 @@ def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    modes = {None: [False, True], True: [True], False: [False]}[args.compile]
-    if True in modes:  # one static-shape graph per size for env and physics: raise the limit
-        cfg = torch._dynamo.config
-        for name in ("recompile_limit", "cache_size_limit"):
-            if hasattr(cfg, name):
-                setattr(cfg, name, max(getattr(cfg, name), 8 * len(args.sizes) + 8))
+    modes = {None: ["eager", "compiled"], True: ["compiled"], False: ["eager"]}[args.compile]
+    env_modes = list(modes)
+    notes = []
+    if "compiled" in env_modes and compile_kwargs() is None:
+        env_modes.remove("compiled")
+        notes.append("MiningEnv has no compile_step flag: 'env compiled' skipped")
+    if args.torchrl_compile:
+        env_modes.append("torchrl-compile")
     info = machine_info()
     print(
         f"deepsea_rl env throughput: scenario {SCENARIO}, torch {info['torch']}, "
@@ -353,28 +384,27 @@ def main(argv: list[str] | None = None) -> dict:
     t_start = time.perf_counter()
     ref = bench_reference(args.seconds, args.repeats, args.warmup)
     print(f"  reference: env {fmt_rate(ref['env_steps_per_s'])} steps/s", file=sys.stderr)
-    compiled_physics = torch.compile(control_step, dynamic=False) if True in modes else None
+    compiled_physics = torch.compile(control_step, dynamic=False) if "compiled" in modes else None
+    physics_fns = {"eager": control_step, "compiled": compiled_physics}
     rows = []
     for n in args.sizes:
         env_rows, phys_rows = {}, {}
-        for compiled in modes:
-            name = "compiled" if compiled else "eager"
-            r = bench_env(n, compiled, args.seconds, args.repeats, args.warmup, args.stagger)
-            env_rows[name] = {"num_envs": n, "mode": f"env {name}", "kind": "env", **r}
-            print(f"  n={n} env {name}: {fmt_rate(r['steps_per_s'])} steps/s", file=sys.stderr)
-        for compiled in modes:
-            name = "compiled" if compiled else "eager"
-            fn = compiled_physics if compiled else control_step
-            r = bench_physics(n, fn, args.seconds, args.repeats, args.warmup)
-            phys_rows[name] = {"num_envs": n, "mode": f"physics {name}", "kind": "physics", **r}
-            print(f"  n={n} physics {name}: {fmt_rate(r['steps_per_s'])} steps/s", file=sys.stderr)
-        for name, r in env_rows.items():
-            r["compiled"] = name == "compiled"
+        for mode in env_modes:
+            r = bench_env(n, mode, args.seconds, args.repeats, args.warmup, args.stagger)
+            env_rows[mode] = {"num_envs": n, "mode": f"env {mode}", "kind": "env", **r}
+            print(f"  n={n} env {mode}: {fmt_rate(r['steps_per_s'])} steps/s", file=sys.stderr)
+        for mode in modes:
+            r = bench_physics(n, physics_fns[mode], args.seconds, args.repeats, args.warmup)
+            phys_rows[mode] = {"num_envs": n, "mode": f"physics {mode}", "kind": "physics", **r}
+            print(f"  n={n} physics {mode}: {fmt_rate(r['steps_per_s'])} steps/s", file=sys.stderr)
+        for mode, r in env_rows.items():
+            r["compiled"] = mode != "eager"
             r["ratio_vs_reference"] = r["steps_per_s"] / ref["env_steps_per_s"]
-            r["physics_share"] = r["steps_per_s"] / phys_rows[name]["steps_per_s"]
+            phys = phys_rows.get(mode)
+            r["physics_share"] = r["steps_per_s"] / phys["steps_per_s"] if phys else None
             rows.append(r)
-        for name, r in phys_rows.items():
-            r["compiled"] = name == "compiled"
+        for mode, r in phys_rows.items():
+            r["compiled"] = mode == "compiled"
             r["ratio_vs_reference"] = r["steps_per_s"] / ref["physics_steps_per_s"]
             rows.append(r)
     # the reference again at the end: a drift check on a shared machine
@@ -386,6 +416,8 @@ def main(argv: list[str] | None = None) -> dict:
         f"\nreference re-measured at the end: env {fmt_rate(ref_end['env_steps_per_s'])} "
         f"steps/s ({100 * drift:+.0f}% drift; ratios above use the first measurement)"
     )
+    for note in notes:
+        print(f"note: {note}")
     info_end = os.getloadavg() if hasattr(os, "getloadavg") else None
     result = {
         "benchmark": "env_throughput",
@@ -397,7 +429,8 @@ def main(argv: list[str] | None = None) -> dict:
             "seconds": args.seconds,
             "repeats": args.repeats,
             "warmup_s": args.warmup,
-            "modes": ["compiled" if m else "eager" for m in modes],
+            "env_modes": env_modes,
+            "physics_modes": modes,
             "stagger_step_counters": args.stagger,
             "substeps_per_control_step": EnvConfig().robot.substeps,
             "unit": "env control steps per second, summed over the batch",
@@ -406,6 +439,7 @@ def main(argv: list[str] | None = None) -> dict:
         "reference_end": ref_end,
         "reference_drift": drift,
         "results": rows,
+        "notes": notes,
         "total_wall_s": time.perf_counter() - t_start,
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -217,6 +217,8 @@ def test_different_seed_different_rollout():
         ({"reward": {"eps2": -1.0}}, "eps2"),
         ({"robot": {"effective_radius": -3.0}}, "effective_radius"),
         ({"reward": {"bogus": 1.0}}, "bogus"),
+        ({"reward": {"k1": True}}, "k1"),
+        ({"timeout_is_terminal": "yes"}, "timeout_is_terminal"),
     ],
 )
 def test_bad_config_is_a_clear_value_error(kwargs, match):
