@@ -4,7 +4,8 @@ Measures, in one run and on the same machine:
 
 * ``env``: env control steps per second of :class:`deepsea_rl.env.MiningEnv` (scenario ``dte``,
   pre-generated random actions, an ``env.step_and_maybe_reset`` loop so partial auto-resets are
-  included), eager and with ``MiningEnv(compile=True)`` (``torch.compile`` of the physics);
+  included), eager and with ``MiningEnv(compile_step=True)`` (``torch.compile`` of the pure
+  transition: physics, geometry, reward, observation);
 * ``physics``: the pure physics core :func:`deepsea_rl.dynamics.control_step` alone (pre-generated
   commands, xi and resistance), eager and compiled, so env overhead vs physics is visible;
 * ``reference``: :class:`numpy_reference.ReferenceMiningEnv` (one episode at a time, as many
@@ -141,6 +142,21 @@ def bench_reference(seconds: float, repeats: int, warmup: float, seed: int = 0) 
         "steps_timed": steps,
         "physics_repeats": physics_rates,
         "physics_steps_per_s": statistics.median(physics_rates),
+    }
+
+
+def merge_reference(runs: list[dict]) -> dict:
+    """Pool the reference windows measured through the run (median and spread)."""
+    env = [x for r in runs for x in r["env_repeats"]]
+    phys = [x for r in runs for x in r["physics_repeats"]]
+    return {
+        "env_steps_per_s": statistics.median(env),
+        "physics_steps_per_s": statistics.median(phys),
+        "env_windows": env,
+        "physics_windows": phys,
+        "env_spread": [min(env), max(env)],
+        "episodes_completed": sum(r["episodes_completed"] for r in runs),
+        "steps_timed": sum(r["steps_timed"] for r in runs),
     }
 
 
@@ -294,6 +310,11 @@ def print_table(rows: list[dict], ref: dict) -> None:
         f"env {fmt_rate(ref['env_steps_per_s'])} steps/s, "
         f"physics only {fmt_rate(ref['physics_steps_per_s'])} steps/s"
     )
+    lo, hi = ref["env_spread"]
+    print(
+        f"  median of {len(ref['env_windows'])} windows spread through the run; env range "
+        f"{fmt_rate(lo)}-{fmt_rate(hi)} steps/s ({ref['episodes_completed']} episodes completed)"
+    )
     print(
         "x ref: env rows vs the reference env step, physics rows vs the reference physics; "
         "phys %: share of the env step time spent in physics (same mode)"
@@ -382,8 +403,8 @@ def main(argv: list[str] | None = None) -> dict:
     )
 
     t_start = time.perf_counter()
-    ref = bench_reference(args.seconds, args.repeats, args.warmup)
-    print(f"  reference: env {fmt_rate(ref['env_steps_per_s'])} steps/s", file=sys.stderr)
+    ref_runs = [bench_reference(args.seconds, args.repeats, args.warmup)]
+    print(f"  reference: env {fmt_rate(ref_runs[0]['env_steps_per_s'])} steps/s", file=sys.stderr)
     compiled_physics = torch.compile(control_step, dynamic=False) if "compiled" in modes else None
     physics_fns = {"eager": control_step, "compiled": compiled_physics}
     rows = []
@@ -399,23 +420,31 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"  n={n} physics {mode}: {fmt_rate(r['steps_per_s'])} steps/s", file=sys.stderr)
         for mode, r in env_rows.items():
             r["compiled"] = mode != "eager"
-            r["ratio_vs_reference"] = r["steps_per_s"] / ref["env_steps_per_s"]
             phys = phys_rows.get(mode)
             r["physics_share"] = r["steps_per_s"] / phys["steps_per_s"] if phys else None
             rows.append(r)
         for mode, r in phys_rows.items():
             r["compiled"] = mode == "compiled"
-            r["ratio_vs_reference"] = r["steps_per_s"] / ref["physics_steps_per_s"]
             rows.append(r)
-    # the reference again at the end: a drift check on a shared machine
-    ref_end = bench_reference(args.seconds, args.repeats, args.warmup, seed=1)
-    drift = ref_end["env_steps_per_s"] / ref["env_steps_per_s"] - 1.0
+        # the reference again after every size (one window) and at the end (all repeats): on a
+        # shared machine the load drifts, and the ratios use the median of all these windows
+        last = n == args.sizes[-1]
+        ref_runs.append(
+            bench_reference(args.seconds, args.repeats if last else 1, args.warmup, seed=n)
+        )
+    ref = merge_reference(ref_runs)
+    for r in rows:
+        base = ref["env_steps_per_s"] if r["kind"] == "env" else ref["physics_steps_per_s"]
+        r["ratio_vs_reference"] = r["steps_per_s"] / base
 
     print_table(rows, ref)
-    print(
-        f"\nreference re-measured at the end: env {fmt_rate(ref_end['env_steps_per_s'])} "
-        f"steps/s ({100 * drift:+.0f}% drift; ratios above use the first measurement)"
-    )
+    load = info.get("load_average")
+    if info["torch_threads"] > 1 and load and load[0] >= 0.75 * (info["cpus_usable"] or 1):
+        notes.append(
+            f"load average {load[0]:.1f} on {info['cpus_usable']} CPUs with "
+            f"{info['torch_threads']} torch threads: OpenMP contention can slow torch many-fold "
+            "here; compare with --threads 1"
+        )
     for note in notes:
         print(f"note: {note}")
     info_end = os.getloadavg() if hasattr(os, "getloadavg") else None
@@ -436,8 +465,6 @@ def main(argv: list[str] | None = None) -> dict:
             "unit": "env control steps per second, summed over the batch",
         },
         "reference": ref,
-        "reference_end": ref_end,
-        "reference_drift": drift,
         "results": rows,
         "notes": notes,
         "total_wall_s": time.perf_counter() - t_start,

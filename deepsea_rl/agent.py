@@ -7,7 +7,9 @@
   smoothing) reading ``("next", "terminal")`` as its terminal flag, with a TD(0) estimator that
   discounts each sample by ``γ^steps_to_next_obs`` (the n-step count written by
   :mod:`deepsea_rl.replay`);
-- :func:`make_target_updater`, :func:`make_optimizers`, :func:`update_step`.
+- :func:`make_target_updater`, :func:`make_optimizers`, :func:`update_step` (one TD3 update,
+  Fujimoto's delay rule) and :func:`make_update_fn` (the same update as a possibly compiled
+  callable, used by :mod:`deepsea_rl.training`).
 
 After :func:`make_td3_loss` the loss owns the parameters: the actor module shares its
 parameters with ``loss.actor_network_params`` (so the collector's policy sees every update),
@@ -16,7 +18,7 @@ while the critics' parameters are stacked into ``loss.qvalue_network_params``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -37,6 +39,7 @@ __all__ = [
     "make_qvalue",
     "make_target_updater",
     "make_td3_loss",
+    "make_update_fn",
     "update_step",
 ]
 
@@ -193,13 +196,15 @@ def make_td3_loss(
     action_high: float = 1.0,
     loss_function: str = "l2",
     terminal_key: str = "terminal",
+    deactivate_vmap: bool = False,
 ) -> TD3Loss:
     """TD3 loss with twin critics reading ``("next", terminal_key)`` for the bootstrap mask.
 
     ``qvalue`` is either two critics (see :func:`make_critics`, their params get stacked) or a
     single critic (TorchRL then resamples the second copy). The TD(0) target is
     ``r + γ^k · (1 − terminal) · min_i Q'_i(s', clip(π'(s') + clip(ε, ±c), low, high))`` with
-    ``k = batch["steps_to_next_obs"]`` (1 when absent).
+    ``k = batch["steps_to_next_obs"]`` (1 when absent). ``deactivate_vmap=True`` runs the twin
+    critics in a Python loop instead of ``torch.vmap`` (same maths).
     """
     if not 0.0 < gamma <= 1.0:
         raise ValueError(f"gamma must be in (0, 1], got {gamma}")
@@ -213,6 +218,7 @@ def make_td3_loss(
         loss_function=loss_function,
         delay_actor=True,
         delay_qvalue=True,
+        deactivate_vmap=deactivate_vmap,
     )
     loss.set_keys(
         action="action",
@@ -233,14 +239,18 @@ def make_target_updater(loss: TD3Loss, tau: float = 0.0005) -> SoftUpdate:
 
 
 def make_optimizers(
-    loss: TD3Loss, actor_lr: float = 1e-4, critic_lr: float = 1e-4
+    loss: TD3Loss, actor_lr: float = 1e-4, critic_lr: float = 1e-4, fused: bool = False
 ) -> tuple[torch.optim.Adam, torch.optim.Adam]:
-    """``(actor_optimizer, critic_optimizer)``: Adam over the loss's actor / critic params."""
+    """``(actor_optimizer, critic_optimizer)``: Adam over the loss's actor / critic params.
+
+    ``fused=True`` uses PyTorch's single-kernel Adam (CPU and CUDA; same maths, a little faster).
+    """
     actor_params = [p for p in loss.actor_network_params.values(True, True) if p.requires_grad]
     critic_params = [p for p in loss.qvalue_network_params.values(True, True) if p.requires_grad]
+    kwargs = {"fused": True} if fused else {}
     return (
-        torch.optim.Adam(actor_params, lr=actor_lr),
-        torch.optim.Adam(critic_params, lr=critic_lr),
+        torch.optim.Adam(actor_params, lr=actor_lr, **kwargs),
+        torch.optim.Adam(critic_params, lr=critic_lr, **kwargs),
     )
 
 
@@ -256,19 +266,75 @@ def update_step(
     """One TD3 update: a critic step; every ``policy_delay``-th call an actor + target step.
 
     ``update_index`` is the number of earlier calls (0-based), so the actor moves on calls
-    ``policy_delay - 1, 2·policy_delay - 1, …`` as in Fujimoto et al. Returns detached loss
-    tensors (no host sync); ``"loss_actor"`` only when the actor was updated.
+    ``policy_delay - 1, 2·policy_delay - 1, …`` as in Fujimoto et al. Returns detached tensors
+    (no host sync): ``"loss_qvalue"``, ``"q_value"`` (mean predicted Q of both critics),
+    ``"target_value"`` (mean TD target) and, only when the actor was updated, ``"loss_actor"``.
     """
-    loss_qvalue, _ = loss.value_loss(batch)
+    update_actor = (update_index + 1) % policy_delay == 0
+    loss_qvalue, loss_actor, q_value, target_value = _td3_update(
+        loss, batch, actor_optimizer, critic_optimizer, target_updater, update_actor
+    )
+    out = {"loss_qvalue": loss_qvalue, "q_value": q_value, "target_value": target_value}
+    if update_actor:
+        out["loss_actor"] = loss_actor
+    return out
+
+
+def _td3_update(
+    loss: TD3Loss,
+    batch: TensorDictBase,
+    actor_optimizer: torch.optim.Optimizer,
+    critic_optimizer: torch.optim.Optimizer,
+    target_updater: SoftUpdate,
+    update_actor: bool,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Critic step, then (if ``update_actor``) actor step + Polyak target update.
+
+    Returns detached ``(loss_qvalue, loss_actor, q_value, target_value)``; ``loss_actor`` is 0
+    when the actor was not updated.
+    """
+    loss_qvalue, meta = loss.value_loss(batch)
     critic_optimizer.zero_grad(set_to_none=True)
     loss_qvalue.backward()
     critic_optimizer.step()
-    out = {"loss_qvalue": loss_qvalue.detach()}
-    if (update_index + 1) % policy_delay == 0:
+    if update_actor:
         loss_actor, _ = loss.actor_loss(batch)
         actor_optimizer.zero_grad(set_to_none=True)
         loss_actor.backward()
         actor_optimizer.step()
         target_updater.step()
-        out["loss_actor"] = loss_actor.detach()
-    return out
+        loss_actor = loss_actor.detach()
+    else:
+        loss_actor = torch.zeros_like(loss_qvalue.detach())
+    return (
+        loss_qvalue.detach(),
+        loss_actor,
+        meta["pred_value"].mean(),
+        meta["target_value"].mean(),
+    )
+
+
+def make_update_fn(
+    loss: TD3Loss,
+    actor_optimizer: torch.optim.Optimizer,
+    critic_optimizer: torch.optim.Optimizer,
+    target_updater: SoftUpdate,
+    compile: bool | dict = False,
+) -> Callable[[TensorDictBase, bool], tuple[torch.Tensor, ...]]:
+    """``update(batch, update_actor) -> (loss_qvalue, loss_actor, q_value, target_value)``.
+
+    The TD3 update of :func:`update_step` (the caller applies the ``policy_delay`` rule) as one
+    callable; ``compile=True`` (or a dict of ``torch.compile`` kwargs) wraps it in
+    :func:`torch.compile`. The outputs are detached tensors, so a caller can accumulate them
+    without host syncs.
+    """
+
+    def update(batch: TensorDictBase, update_actor: bool) -> tuple[torch.Tensor, ...]:
+        return _td3_update(
+            loss, batch, actor_optimizer, critic_optimizer, target_updater, update_actor
+        )
+
+    if compile:
+        kwargs = compile if isinstance(compile, dict) else {}
+        return torch.compile(update, **kwargs)
+    return update

@@ -453,13 +453,13 @@ class MiningEnv(EnvBase):
         d_rt, _, d_ro = self._true_geometry(robot)
         zeros = torch.zeros(n, device=self.device)
         false = torch.zeros(n, dtype=torch.bool, device=self.device)
-        terms = {k: zeros for k in REWARD_TERMS}
-        events = {k: false for k in EVENTS}
+        terms = {k: zeros.clone() for k in REWARD_TERMS}
+        events = {k: false.clone() for k in EVENTS}
         info = self._info(robot, d_rt, d_ro, terms, events, false)
         flag = false.unsqueeze(-1)
         return TensorDict(
             {
-                "observation": self._observation,
+                "observation": self._observation.clone(),
                 "done": flag,
                 "terminated": flag.clone(),
                 "truncated": flag.clone(),

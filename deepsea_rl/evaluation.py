@@ -68,6 +68,10 @@ __all__ = [
     "evaluate",
     "load_rollout",
     "layout_from_td",
+    "reference_path",
+    "run_evaluation",
+    "settings_from_mapping",
+    "training_nstep",
 ]
 
 PROTOCOLS = ("straight", "s_path", "obstacles", "multidir", "repeat")
@@ -166,7 +170,9 @@ def parse_protocols(value: str | Iterable[str] | None) -> list[str]:
         try:
             items = [str(v).strip() for v in value]
         except TypeError:
-            raise EvaluationError(f"protocol must be a name, a list or 'all', got {value!r}") from None
+            raise EvaluationError(
+                f"protocol must be a name, a list or 'all', got {value!r}"
+            ) from None
     items = [v for v in items if v]
     if not items or items == ["all"]:
         return list(PROTOCOLS)
@@ -252,9 +258,7 @@ def _record_spec(n: int, t: int, device: torch.device) -> TensorDict:
             "reward_terms": TensorDict(
                 {k: torch.zeros(n, t, 1, **f32) for k in REWARD_TERMS}, batch_size=[n, t]
             ),
-            "events": TensorDict(
-                {k: torch.zeros(n, t, 1, **b) for k in EVENTS}, batch_size=[n, t]
-            ),
+            "events": TensorDict({k: torch.zeros(n, t, 1, **b) for k in EVENTS}, batch_size=[n, t]),
         },
         batch_size=[n, t],
         device=device,
@@ -313,7 +317,7 @@ def rollout(
     t_max = int(layout.max_steps.max())
     rec = _record_spec(n, t_max, dev)
     alive = torch.ones(n, dtype=torch.bool, device=dev)
-    bind = getattr(policy, "bind_env", None)
+    bind = getattr(policy, "bind_env", None) or getattr(policy, "bind", None)
     used = 0
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         td = env.reset()
@@ -366,14 +370,21 @@ def _chunked_rollout(
     """:func:`rollout` in chunks of at most ``settings.max_batch`` envs, padded to one ``T``."""
     n = int(layout.batch_size[0])
     if n <= settings.max_batch:
-        return rollout(policy, layout, settings.env, seed=seed, device=settings.device,
-                       progress=progress)  # fmt: skip
+        return rollout(
+            policy, layout, settings.env, seed=seed, device=settings.device, progress=progress
+        )
     parts = []
     for i, lo in enumerate(range(0, n, settings.max_batch)):
         chunk = layout[lo : lo + settings.max_batch]
         parts.append(
-            rollout(policy, chunk, settings.env, seed=seed + 7919 * (i + 1),
-                    device=settings.device, progress=progress)  # fmt: skip
+            rollout(
+                policy,
+                chunk,
+                settings.env,
+                seed=seed + 7919 * (i + 1),
+                device=settings.device,
+                progress=progress,
+            )
         )
     t = max(p.batch_size[1] for p in parts)
 
@@ -393,6 +404,52 @@ def _chunked_rollout(
 # --------------------------------------------------------------------------------------------
 def _np(x: torch.Tensor) -> np.ndarray:
     return x.detach().cpu().numpy()
+
+
+def _segment_distance(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Distance from points ``p [N, 1, 2]`` to segments ``a -> b [N, S, 2]`` -> ``[N, S]``."""
+    ab = b - a
+    ap = p - a
+    t = ((ap * ab).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-12)).clamp(0.0, 1.0)
+    d = ap - t.unsqueeze(-1) * ab
+    return torch.hypot(d[..., 0], d[..., 1])
+
+
+def pruned_polyline_distance(
+    points: torch.Tensor, polyline: torch.Tensor, block: int = 25, keep: int = 4
+) -> torch.Tensor:
+    """Exactly :func:`deepsea_rl.metrics.polyline_distance` (shared ``[P, 2]`` polyline), faster
+    for long polylines such as the dense S reference.
+
+    Segments are grouped in blocks of ``block``; each block's bounding circle gives a lower bound
+    of the distance to its segments. Only the ``keep`` blocks with the smallest bounds are searched;
+    a point whose best distance exceeds the next block's bound falls back to the full search.
+    """
+    lead = points.shape[:-1]
+    pts = points.reshape(-1, 2).to(polyline.dtype)
+    n_seg = polyline.shape[0] - 1
+    n_blk = math.ceil(n_seg / block) if n_seg > 0 else 0
+    if n_blk <= keep or pts.shape[0] == 0:
+        return M.polyline_distance(points, polyline)
+    seg = torch.arange(n_blk * block, device=pts.device).clamp(max=n_seg - 1).view(n_blk, block)
+    a, b = polyline[:-1][seg], polyline[1:][seg]  # [n_blk, block, 2]
+    verts = torch.cat((a, b), dim=1)
+    centre = 0.5 * (verts.amin(dim=1) + verts.amax(dim=1))  # [n_blk, 2]
+    radius = (verts - centre[:, None]).norm(dim=-1).amax(dim=1)  # [n_blk]
+    out = torch.empty(pts.shape[0], dtype=pts.dtype, device=pts.device)
+    chunk = max(1, (1 << 21) // (keep * block))
+    for lo in range(0, pts.shape[0], chunk):
+        p = pts[lo : lo + chunk]
+        bound = ((p[:, None] - centre[None]).norm(dim=-1) - radius[None]).clamp_min(0.0)
+        order = bound.argsort(dim=1)
+        cand = order[:, :keep]  # [c, keep]
+        d = _segment_distance(p[:, None], a[cand].flatten(1, 2), b[cand].flatten(1, 2)).amin(dim=1)
+        next_bound = bound.gather(1, order[:, keep : keep + 1]).squeeze(1)
+        bad = d > next_bound
+        if bool(bad.any()):
+            d[bad] = M.polyline_distance(p[bad], polyline)
+        out[lo : lo + chunk] = d
+    return out.reshape(lead)
 
 
 def trial_metrics(
@@ -457,10 +514,11 @@ def trial_metrics(
         out["pass_side"] = _np(torch.where(omask[:, 0], side, 0))
     if reference is not None:
         ref = reference.to(device=xy.device, dtype=xy.dtype)
-        dist = M.polyline_distance(xy, ref)
+        dist = pruned_polyline_distance(xy, ref)
         out["deviation"] = _np(M.masked_mean(dist, mask, dim=-1))
         out["rms_deviation"] = _np(M.masked_mean(dist * dist, mask, dim=-1).sqrt())
-        out["max_deviation"] = _np(M._masked_max(dist, mask, dim=-1))
+        worst = torch.where(mask, dist, -torch.inf).amax(dim=-1)
+        out["max_deviation"] = _np(torch.where(mask.any(dim=-1), worst, torch.nan))
     return out
 
 
@@ -543,8 +601,12 @@ def _side_summary(side: np.ndarray, success: np.ndarray) -> dict[str, Any]:
         strategy = "unilateral-" + ("left" if ref["left_share"] >= ref["right_share"] else "right")
     else:
         strategy = "bilateral"
-    return {"all": all_, "success": succ, "strategy": strategy,
-            "unilateral_threshold": UNILATERAL_SHARE}  # fmt: skip
+    return {
+        "all": all_,
+        "success": succ,
+        "strategy": strategy,
+        "unilateral_threshold": UNILATERAL_SHARE,
+    }
 
 
 def _summarise(
@@ -685,13 +747,20 @@ def load_rollout(directory: str | Path) -> TensorDict:
 
 def layout_from_td(td: TensorDictBase) -> Layout:
     """Rebuild a :class:`Layout` from its saved TensorDict (``load_rollout(...)["layout"]``)."""
-    fields = ("start", "waypoints", "num_waypoints", "obstacles", "obstacle_mask", "max_steps",
-              "kind")  # fmt: skip
+    fields = (
+        "start",
+        "waypoints",
+        "num_waypoints",
+        "obstacles",
+        "obstacle_mask",
+        "max_steps",
+        "kind",
+    )
     return Layout(**{k: td.get(k).clone() for k in fields}, batch_size=td.batch_size)
 
 
 def settings_from_mapping(cfg: Mapping[str, Any]) -> EvalSettings:
-    """:class:`EvalSettings` from the ``evaluate.yaml`` keys (``trials``, ``seed``, ``env``, ``test``)."""
+    """:class:`EvalSettings` from the evaluate.yaml keys ``trials seed env test``."""
     from deepsea_rl.hydra_config import env_config_from_hydra
 
     env_section = cfg.get("env") or {}
@@ -700,8 +769,7 @@ def settings_from_mapping(cfg: Mapping[str, Any]) -> EvalSettings:
     except ValueError as err:
         raise EvaluationError(str(err)) from None
     test = dict(cfg.get("test") or {})
-    known = {f.name for f in dataclasses.fields(EvalSettings)} - {"trials", "seed", "env",
-                                                                   "device"}  # fmt: skip
+    known = {f.name for f in dataclasses.fields(EvalSettings)} - {"trials", "seed", "env", "device"}
     unknown = sorted(set(test) - known)
     if unknown:
         raise EvaluationError(f"unknown test option(s) {unknown}; known: {sorted(known)}")
@@ -716,28 +784,248 @@ def settings_from_mapping(cfg: Mapping[str, Any]) -> EvalSettings:
     )
 
 
-def summary_rows(results: Mapping[str, ProtocolResult]) -> list[Sequence[str]]:
-    """Rows ``(protocol, trials, completion, collision, deviation, speed, wall s)`` for printing."""
+# --------------------------------------------------------------------------------------------
+# the whole run: policy -> protocols -> metrics.json, CSVs, rollouts, figures, report.md
+# --------------------------------------------------------------------------------------------
+def _find_key(obj: Any, names: Sequence[str], depth: int = 0) -> Any:
+    """First value under any of ``names`` in a nested mapping (shallowest match wins)."""
+    if not isinstance(obj, Mapping) or depth > 4:
+        return None
+    for name in names:
+        if name in obj and not isinstance(obj[name], Mapping):
+            return obj[name]
+    for value in obj.values():
+        found = _find_key(value, names, depth + 1)
+        if found is not None:
+            return found
+    return None
 
-    def fmt(v: Any, spec: str) -> str:
-        return "-" if v is None else format(v, spec)
 
-    rows = []
-    for name, res in results.items():
-        s = res.summary
-        completion = s.get("completion_rate")
-        if isinstance(completion, dict):
-            completion = completion.get("average")
-        rows.append(
-            (
-                name,
-                str(s.get("n_trials")),
-                fmt(completion, ".1%"),
-                fmt(s.get("collision_rate") if not isinstance(s.get("collision_rate"), dict)
-                    else s["collision_rate"]["average"], ".1%"),  # fmt: skip
-                fmt(s.get("deviation"), ".3f"),
-                fmt(s.get("average_speed"), ".3f"),
-                fmt(s.get("wall_time_s"), ".1f"),
+def training_nstep(config: Any) -> int | None:
+    """The n of the n-step update in a training config (``algo.nstep`` and spellings)."""
+    value = _find_key(config, ("nstep", "n_step", "n_steps", "multi_step", "multistep"))
+    try:
+        return int(value) if value is not None and not isinstance(value, bool) else None
+    except (TypeError, ValueError):
+        return None
+
+
+def _training_seed(config: Any) -> int | None:
+    if isinstance(config, Mapping) and isinstance(config.get("seed"), int):
+        return config["seed"]
+    value = _find_key(config, ("seed",))
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
+
+
+def _guess_run_dir(policy_path: str | None) -> Path | None:
+    """The training run directory above a checkpoint: one with ``.hydra`` or CSV scalar logs."""
+    if not policy_path:
+        return None
+    p = Path(policy_path).resolve()
+    for parent in list(p.parents)[:3]:
+        if (
+            (parent / ".hydra").is_dir()
+            or any(parent.glob("*/scalars"))
+            or any(parent.glob("*/*/scalars"))
+        ):
+            return parent
+    return None
+
+
+def _policy_spec(cfg: Mapping[str, Any]) -> Any:
+    checkpoint = cfg.get("checkpoint")
+    policy = cfg.get("policy")
+    name = policy.get("name") if isinstance(policy, Mapping) else policy
+    if checkpoint not in (None, ""):
+        if name not in (None, "checkpoint"):
+            raise EvaluationError(
+                f"checkpoint={checkpoint!r} given together with policy={name!r}; choose one"
             )
+        return {
+            **(dict(policy) if isinstance(policy, Mapping) else {}),
+            "name": "checkpoint",
+            "path": str(checkpoint),
+        }
+    if name in (None, "checkpoint"):
+        path = policy.get("path") if isinstance(policy, Mapping) else None
+        if path in (None, ""):
+            raise EvaluationError(
+                "no policy to evaluate: pass checkpoint=PATH, or policy=straight / policy=classical"
+            )
+    return policy
+
+
+def _tqdm_factory(enabled: bool, names: Sequence[str]) -> Callable | None:
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    order = {n: i + 1 for i, n in enumerate(names)}
+    bars: list[Any] = []
+
+    def factory(name: str, n_envs: int, max_steps: int) -> Callable[[int, int], None]:
+        for bar in bars:
+            bar.close()
+        bar = tqdm(
+            total=max_steps,
+            desc=f"[{order.get(name, '?')}/{len(names)}] {name}",
+            unit="step",
+            leave=True,
+            dynamic_ncols=True,
         )
-    return rows
+        bars.append(bar)
+
+        def progress(step: int, n_alive: int) -> None:
+            bar.set_postfix_str(f"running {n_alive}/{n_envs}", refresh=False)
+            bar.update(step - bar.n)
+            if n_alive == 0:
+                bar.close()
+
+        return progress
+
+    return factory
+
+
+def run_evaluation(
+    cfg: Mapping[str, Any],
+    out_dir: str | Path,
+    *,
+    policy: nn.Module | None = None,
+) -> dict[str, Any]:
+    """What ``evaluate.py`` does, from its config keys; returns the ``metrics.json`` dict.
+
+    ``cfg`` keys (``conf/evaluate.yaml``): ``checkpoint`` / ``policy``, ``protocol``, ``trials``,
+    ``seed``, ``device``, ``threads``, ``env`` (EnvConfig overrides), ``test`` (EvalSettings
+    fields), ``save_rollouts``, ``figures``, ``run_dir``, ``progress``. Writes into ``out_dir``:
+    ``metrics.json``, ``report.md``, ``trials_<protocol>.csv``, ``rollouts/<protocol>/``
+    (memory-mapped TensorDicts) and ``figures/*.png``.
+
+    Raises:
+        EvaluationError, PolicyError, CheckpointError (all ``ValueError``): bad input, named.
+    """
+    from deepsea_rl import plotting, report
+    from deepsea_rl.policies import load_policy, policy_info
+
+    t0 = time.perf_counter()
+    names = parse_protocols(cfg.get("protocol"))
+    settings = settings_from_mapping(cfg)
+    threads = cfg.get("threads")
+    if threads:
+        torch.set_num_threads(int(threads))
+    if policy is None:
+        policy = load_policy(_policy_spec(cfg), env_config=settings.env)
+    policy = policy.to(settings.device)
+    info = policy_info(policy)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    results = evaluate(policy, names, settings, _tqdm_factory(bool(cfg.get("progress")), names))
+
+    config = info.get("config")
+    run_dir = cfg.get("run_dir") or _guess_run_dir(info.get("path"))
+    meta = {
+        "policy": info,
+        "nstep": training_nstep(config),
+        "train_seed": _training_seed(config),
+        "seed": settings.seed,
+        "trials": settings.trials,
+        "protocols": names,
+        "device": settings.device,
+        "threads": torch.get_num_threads(),
+        "env_overrides": cfg.get("env") or {},
+        "env_config": settings.env.to_dict(),
+        "test": {
+            k: getattr(settings, k)
+            for k in (
+                "position_jitter",
+                "heading_jitter_deg",
+                "steps_per_100m",
+                "repeat_runs",
+                "directions_deg",
+                "max_batch",
+            )
+        },
+        "run_dir": str(run_dir) if run_dir else None,
+        "out_dir": str(out.resolve()),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "versions": {"torch": torch.__version__},
+    }
+    metrics: dict[str, Any] = {"meta": meta}
+    for name, res in results.items():
+        metrics[name] = res.summary
+        report.write_trials_csv(out / f"trials_{name}.csv", res.trials)
+    if cfg.get("save_rollouts", True):
+        for name, res in results.items():
+            res.save(out / "rollouts" / name)
+
+    figures: list[str] = []
+    errors: dict[str, str] = {}
+    if cfg.get("figures", True):
+        fig_dir = out / "figures"
+        rts = {name: res.as_tensordict() for name, res in results.items()}
+        robot = settings.env.robot
+        jobs: list[tuple[str, Callable[[], Any]]] = []
+        if "obstacles" in rts:
+            jobs.append(
+                (
+                    "obstacles_trials.png",
+                    lambda: plotting.plot_obstacle_trials(
+                        rts["obstacles"], fig_dir / "obstacles_trials.png", robot=robot
+                    ),
+                )
+            )
+        if "straight" in rts or "s_path" in rts:
+            jobs.append(
+                (
+                    "path_following.png",
+                    lambda: plotting.plot_path_following(
+                        rts, fig_dir / "path_following.png", robot=robot
+                    ),
+                )
+            )
+        if "multidir" in rts:
+            jobs.append(
+                (
+                    "multidir_fan.png",
+                    lambda: plotting.plot_multidir_fan(
+                        rts["multidir"], fig_dir / "multidir_fan.png", robot=robot
+                    ),
+                )
+            )
+            jobs.append(
+                (
+                    "multidir_completion.png",
+                    lambda: plotting.plot_multidir_completion(
+                        metrics["multidir"], fig_dir / "multidir_completion.png"
+                    ),
+                )
+            )
+        if "repeat" in rts:
+            jobs.append(
+                (
+                    "repeat.png",
+                    lambda: plotting.plot_repeat(
+                        rts["repeat"], fig_dir / "repeat.png", robot=robot
+                    ),
+                )
+            )
+        if run_dir:
+            jobs.append(
+                (
+                    "training_curves.png",
+                    lambda: plotting.plot_training_curves(run_dir, fig_dir / "training_curves.png"),
+                )
+            )
+        for fname, job in jobs:
+            try:
+                if job() is not None:
+                    figures.append(f"figures/{fname}")
+            except Exception as exc:  # a figure must not cost the metrics
+                errors[fname] = f"{type(exc).__name__}: {exc}"
+    meta["figures"] = figures
+    if errors:
+        meta["figure_errors"] = errors
+    meta["wall_time_s"] = round(time.perf_counter() - t0, 3)
+    report.write_json(out / "metrics.json", metrics)
+    (out / "report.md").write_text(report.render_report(report.jsonable(metrics), figures))
+    return report.jsonable(metrics)

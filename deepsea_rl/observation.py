@@ -75,7 +75,10 @@ def nearest_obstacle(
         )
     dist, angle = relative_bearing(robot_xy, heading, obstacles_xy)
     surface = torch.where(mask, dist - radius, math.inf)
-    d_min, idx = surface.min(dim=-1)
+    # argmin + gather rather than min(dim=): the latter is ~1000x slower on tiny [B, 3] inputs
+    # with 2 intra-op threads on a busy CPU (measured in bench/env_throughput.py)
+    idx = surface.argmin(dim=-1)
+    d_min = surface.gather(-1, idx.unsqueeze(-1)).squeeze(-1)
     detected = d_min < detection_radius
     phi = angle.gather(-1, idx.unsqueeze(-1)).squeeze(-1)
     d_ro = torch.where(detected, d_min, detection_radius)

@@ -3,15 +3,17 @@
 Every policy is a TensorDict module: it reads ``"observation"`` ``[B, 12]`` (and, if it says so in
 its ``in_keys``, privileged keys such as ``"pose"``, ``"target"`` or ``("layout", "obstacles")``
 that the evaluation rollout also puts in the tensordict) and writes ``"action"`` ``[B, 4]`` in
-``[-1, 1]`` (tracks L1 L2 R1 R2). A policy may define ``bind_env(env)``; the rollout calls it
-once, after the reset, with the :class:`~deepsea_rl.env.MiningEnv` it will drive (each env of
-that batch runs exactly one episode, so this is also the place to reset any controller state).
+``[-1, 1]`` (tracks L1 L2 R1 R2). A policy may define ``bind(env)`` (or ``bind_env(env)``); the
+rollout calls it once, after the reset, with the :class:`~deepsea_rl.env.MiningEnv` it will drive
+(each env of that batch runs exactly one episode, so this is also the place to reset any
+controller state). A policy that reads more than the observation should say so with
+``privileged = True``; ``policy_info["privileged"]`` records it in the report.
 
 :func:`load_policy` turns a *spec* into such a module:
 
 * a registered name: ``"straight"`` (full command on every track, ``a = +1``), ``"classical"``
-  (the classical baseline of :mod:`deepsea_rl.baselines.classical`, imported lazily) or any name
-  added with :func:`register_policy`;
+  / ``"classical_privileged"`` (the classical baseline of :mod:`deepsea_rl.baselines.classical`,
+  imported lazily) or any name added with :func:`register_policy`;
 * a training checkpoint (``deepsea_rl.checkpoint/1`` dict, see :mod:`deepsea_rl.checkpoint`);
 * an exported actor file: a pickled ``nn.Module`` / ``TensorDictModule`` (``torch.save(actor)``),
   a TorchScript module (``torch.jit.save``) or a ``torch.export`` program (``.pt2``);
@@ -25,6 +27,7 @@ writes into ``metrics.json``.
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -35,7 +38,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 
-from deepsea_rl.checkpoint import FORMAT, CheckpointError, load_actor
+from deepsea_rl.checkpoint import FORMAT, CheckpointError, load_actor, resolve_checkpoint_path
 
 __all__ = [
     "PolicyError",
@@ -48,7 +51,7 @@ __all__ = [
 
 ACTION_DIM = 4
 OBS_DIM = 12
-CHECKPOINT_SUFFIXES = (".pt", ".pth", ".ckpt", ".pt2")
+CHECKPOINT_SUFFIXES = (".pt", ".pth", ".ckpt", ".pt2", ".ts")
 
 
 class PolicyError(ValueError):
@@ -81,30 +84,42 @@ def _straight(cfg: Mapping[str, Any]) -> TensorDictModuleBase:
     return ConstantPolicy(cfg.get("value", 1.0))
 
 
-def _classical(cfg: Mapping[str, Any]) -> TensorDictModuleBase:
-    try:
-        from deepsea_rl.baselines.classical import make_classical_policy
-    except Exception as exc:  # ImportError, or an error inside the baseline module
-        raise PolicyError(
-            "policy 'classical' is unavailable: importing "
-            "deepsea_rl.baselines.classical.make_classical_policy failed "
-            f"({type(exc).__name__}: {exc})"
-        ) from None
-    return make_classical_policy(dict(cfg))
+def _classical_factory(name: str) -> Callable[..., TensorDictModuleBase]:
+    """Lazy factory of the classical baseline ``name`` (``deepsea_rl.baselines.classical``)."""
+
+    def factory(cfg: Mapping[str, Any], env_config: Any = None) -> TensorDictModuleBase:
+        try:
+            from deepsea_rl.baselines.classical import make_classical_policy
+        except Exception as exc:  # ImportError, or an error inside the baseline module
+            raise PolicyError(
+                f"policy {name!r} is unavailable: importing "
+                "deepsea_rl.baselines.classical.make_classical_policy failed "
+                f"({type(exc).__name__}: {exc})"
+            ) from None
+        return make_classical_policy({**cfg, "name": name}, env_config=env_config)
+
+    return factory
 
 
-_REGISTRY: dict[str, Callable[[Mapping[str, Any]], TensorDictModuleBase]] = {
+_REGISTRY: dict[str, Callable[..., TensorDictModuleBase]] = {
     "straight": _straight,
-    "classical": _classical,
+    "classical": _classical_factory("classical"),
+    "classical_privileged": _classical_factory("classical_privileged"),
 }
 
 
 def register_policy(
-    name: str, factory: Callable[[Mapping[str, Any]], TensorDictModuleBase], overwrite: bool = False
+    name: str, factory: Callable[..., TensorDictModuleBase], overwrite: bool = False
 ) -> None:
-    """Register ``factory(cfg) -> policy`` under ``name`` (``cfg``: the spec's other options)."""
+    """Register ``factory(cfg) -> policy`` under ``name`` (``cfg``: the spec's other options).
+
+    A factory with an ``env_config`` parameter also receives the evaluation's
+    :class:`~deepsea_rl.config.EnvConfig` (or ``None``).
+    """
     if not isinstance(name, str) or not name or name == "checkpoint":
-        raise PolicyError(f"policy name must be a non-empty string other than 'checkpoint': {name!r}")
+        raise PolicyError(
+            f"policy name must be a non-empty string other than 'checkpoint': {name!r}"
+        )
     if name in _REGISTRY and not overwrite:
         raise PolicyError(f"policy {name!r} is already registered (pass overwrite=True)")
     if not callable(factory):
@@ -136,7 +151,12 @@ def _privileged(policy: nn.Module) -> list[str]:
 
 
 def _finish(policy: nn.Module, info: dict[str, Any]) -> nn.Module:
-    info = {"privileged_keys": _privileged(policy), **info}
+    keys = _privileged(policy)
+    info = {
+        "privileged_keys": keys,
+        "privileged": bool(keys) or bool(getattr(policy, "privileged", False)),
+        **info,
+    }
     policy.policy_info = info
     return policy.eval()
 
@@ -170,10 +190,7 @@ def _check_module_io(policy: nn.Module, path: Path) -> None:
 
 def _load_file(path: Path) -> nn.Module:
     """A checkpoint or exported actor file -> policy module (``CheckpointError`` if neither)."""
-    if path.is_dir():
-        path = _find_checkpoint(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint {str(path)!r} does not exist or is not a file")
+    path = resolve_checkpoint_path(path)  # a file, or a run dir's checkpoints/{final,last}.pt
     if path.suffix == ".pt2":
         try:
             module = torch.export.load(str(path)).module()
@@ -222,20 +239,6 @@ def _load_file(path: Path) -> nn.Module:
     )
 
 
-def _find_checkpoint(directory: Path) -> Path:
-    """The checkpoint inside a run directory: ``final``/``last``/``best`` first, else newest."""
-    files = [p for p in directory.rglob("*") if p.suffix in CHECKPOINT_SUFFIXES and p.is_file()]
-    if not files:
-        raise CheckpointError(
-            f"checkpoint directory {str(directory)!r} holds no {'/'.join(CHECKPOINT_SUFFIXES)} file"
-        )
-    for stem in ("final", "last", "latest", "best"):
-        named = [p for p in files if p.stem == stem]
-        if named:
-            return min(named, key=lambda p: len(p.parts))
-    return max(files, key=lambda p: p.stat().st_mtime)
-
-
 def _jsonable(obj: Any) -> Any:
     """Plain JSON-able copy (OmegaConf containers, tuples, tensors, paths -> basic types)."""
     if hasattr(obj, "_metadata"):
@@ -255,8 +258,13 @@ def _jsonable(obj: Any) -> Any:
     return str(obj)
 
 
-def load_policy(spec: str | Path | Mapping[str, Any] | nn.Module) -> nn.Module:
+def load_policy(
+    spec: str | Path | Mapping[str, Any] | nn.Module, env_config: Any = None
+) -> nn.Module:
     """Build the policy a spec names (see the module docstring); in eval mode.
+
+    ``env_config`` (the evaluation's :class:`~deepsea_rl.config.EnvConfig`) is handed to
+    factories that take it (the classical baseline uses its robot/soil model).
 
     Raises:
         PolicyError: unknown name, or the policy's factory failed (message names it).
@@ -283,8 +291,14 @@ def load_policy(spec: str | Path | Mapping[str, Any] | nn.Module) -> nn.Module:
     if not isinstance(spec, str) or not spec:
         raise PolicyError(f"policy spec must be a name, a path or a mapping, got {spec!r}")
     if spec in _REGISTRY:
+        factory = _REGISTRY[spec]
         try:
-            policy = _REGISTRY[spec](options)
+            params = inspect.signature(factory).parameters
+        except (TypeError, ValueError):
+            params = {}
+        kwargs = {"env_config": env_config} if "env_config" in params else {}
+        try:
+            policy = factory(options, **kwargs)
         except (PolicyError, CheckpointError):
             raise
         except Exception as exc:
@@ -292,7 +306,9 @@ def load_policy(spec: str | Path | Mapping[str, Any] | nn.Module) -> nn.Module:
                 f"policy {spec!r} could not be built from {options} ({type(exc).__name__}: {exc})"
             ) from None
         if not isinstance(policy, nn.Module):
-            raise PolicyError(f"policy factory {spec!r} returned {type(policy).__name__}, not a module")
+            raise PolicyError(
+                f"policy factory {spec!r} returned {type(policy).__name__}, not a module"
+            )
         info = {"name": spec, "kind": "registered", "options": options}
         return _finish(policy, {**info, **getattr(policy, "policy_info", {})})
     path = Path(spec).expanduser()

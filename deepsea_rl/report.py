@@ -31,13 +31,31 @@ __all__ = [
 #: Table 5 (n = 1): training environment -> straight dev (m), straight speed (m/s), S dev, S speed,
 #: obstacle completion rate (fraction), strategy.
 PAPER_TABLE5: dict[str, dict[str, Any]] = {
-    "ROE": {"straight_dev": 0.169, "straight_speed": 0.826, "s_dev": 0.432, "s_speed": 0.806,
-            "completion": 0.0, "strategy": "unilateral"},
-    "DTE": {"straight_dev": 0.409, "straight_speed": 0.802, "s_dev": 0.604, "s_speed": 0.794,
-            "completion": 0.854, "strategy": "bilateral"},
-    "OPE": {"straight_dev": 0.685, "straight_speed": 0.810, "s_dev": 0.734, "s_speed": 0.803,
-            "completion": 0.066, "strategy": "unilateral"},
-}  # fmt: skip
+    "ROE": {
+        "straight_dev": 0.169,
+        "straight_speed": 0.826,
+        "s_dev": 0.432,
+        "s_speed": 0.806,
+        "completion": 0.0,
+        "strategy": "unilateral",
+    },
+    "DTE": {
+        "straight_dev": 0.409,
+        "straight_speed": 0.802,
+        "s_dev": 0.604,
+        "s_speed": 0.794,
+        "completion": 0.854,
+        "strategy": "bilateral",
+    },
+    "OPE": {
+        "straight_dev": 0.685,
+        "straight_speed": 0.810,
+        "s_dev": 0.734,
+        "s_speed": 0.803,
+        "completion": 0.066,
+        "strategy": "unilateral",
+    },
+}
 
 #: Table 6 (DTE): n -> straight dev (m), straight speed (m/s), S dev (m), S speed (m/s).
 PAPER_TABLE6: dict[int, dict[str, float]] = {
@@ -54,19 +72,31 @@ PAPER_DIRECTIONS_DEG = (-135.0, -90.0, -45.0, 0.0, 45.0, 90.0, 135.0, 180.0)
 #: Table 7 (DTE): n -> completion rate per direction (fractions, PAPER_DIRECTIONS_DEG order)
 #: and the paper's average.
 PAPER_TABLE7: dict[int, dict[str, Any]] = {
-    1: {"per_direction": [0.720, 0.714, 0.758, 0.718, 0.746, 0.700, 0.744, 0.710],
-        "average": 0.7263},
-    2: {"per_direction": [0.774, 0.772, 0.784, 0.742, 0.782, 0.778, 0.800, 0.796],
-        "average": 0.7785},
-    3: {"per_direction": [0.946, 0.950, 0.944, 0.934, 0.944, 0.934, 0.928, 0.928],
-        "average": 0.9385},
-    4: {"per_direction": [1.000, 0.992, 0.996, 0.996, 0.996, 0.992, 0.988, 0.996],
-        "average": 0.9945},
-    5: {"per_direction": [1.000, 0.998, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000],
-        "average": 0.9998},
-    6: {"per_direction": [0.960, 0.960, 0.966, 0.976, 0.974, 0.970, 0.972, 0.966],
-        "average": 0.9680},
-}  # fmt: skip
+    1: {
+        "per_direction": [0.720, 0.714, 0.758, 0.718, 0.746, 0.700, 0.744, 0.710],
+        "average": 0.7263,
+    },
+    2: {
+        "per_direction": [0.774, 0.772, 0.784, 0.742, 0.782, 0.778, 0.800, 0.796],
+        "average": 0.7785,
+    },
+    3: {
+        "per_direction": [0.946, 0.950, 0.944, 0.934, 0.944, 0.934, 0.928, 0.928],
+        "average": 0.9385,
+    },
+    4: {
+        "per_direction": [1.000, 0.992, 0.996, 0.996, 0.996, 0.992, 0.988, 0.996],
+        "average": 0.9945,
+    },
+    5: {
+        "per_direction": [1.000, 0.998, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000],
+        "average": 0.9998,
+    },
+    6: {
+        "per_direction": [0.960, 0.960, 0.966, 0.976, 0.974, 0.970, 0.972, 0.966],
+        "average": 0.9680,
+    },
+}
 
 
 # --------------------------------------------------------------------------------------------
@@ -199,8 +229,15 @@ def _table5(metrics: Mapping[str, Any], label: str) -> str:
                 p["strategy"],
             ]
         )
-    header = ["controller", "straight dev. (m)", "straight speed (m/s)", "S dev. (m)",
-              "S speed (m/s)", "obstacle completion [95 % CI]", "strategy (first obstacle)"]  # fmt: skip
+    header = [
+        "controller",
+        "straight dev. (m)",
+        "straight speed (m/s)",
+        "S dev. (m)",
+        "S speed (m/s)",
+        "obstacle completion [95 % CI]",
+        "strategy (first obstacle)",
+    ]
     return markdown_table(header, rows)
 
 
@@ -219,11 +256,25 @@ def _table6(metrics: Mapping[str, Any], label: str) -> str:
     ]
     for n, p in PAPER_TABLE6.items():
         rows.append(
-            [f"paper DTE, n = {n}", _num(p["straight_dev"]), _num(p["straight_speed"]),
-             _num(p["s_dev"]), _num(p["s_speed"]), "–", "–"]  # fmt: skip
+            [
+                f"paper DTE, n = {n}",
+                _num(p["straight_dev"]),
+                _num(p["straight_speed"]),
+                _num(p["s_dev"]),
+                _num(p["s_speed"]),
+                "–",
+                "–",
+            ]
         )
-    header = ["controller", "straight dev. (m)", "straight speed (m/s)", "S dev. (m)",
-              "S speed (m/s)", "straight completion", "S completion"]  # fmt: skip
+    header = [
+        "controller",
+        "straight dev. (m)",
+        "straight speed (m/s)",
+        "S dev. (m)",
+        "S speed (m/s)",
+        "straight completion",
+        "S completion",
+    ]
     return markdown_table(header, rows)
 
 
@@ -231,12 +282,18 @@ def _table7(metrics: Mapping[str, Any], label: str) -> str:
     md = metrics.get("multidir") or {}
     dirs = md.get("directions_deg") or list(PAPER_DIRECTIONS_DEG)
     per = _get(md, "completion_rate", "per_direction") or {}
-    rows = [[label] + [_pct(per.get(f"{d:g}")) for d in dirs]
-            + [_pct(_get(md, "completion_rate", "average"), 2)]]  # fmt: skip
+    rows = [
+        [label]
+        + [_pct(per.get(f"{d:g}")) for d in dirs]
+        + [_pct(_get(md, "completion_rate", "average"), 2)]
+    ]
     if [float(d) for d in dirs] == list(PAPER_DIRECTIONS_DEG):
         for n, p in PAPER_TABLE7.items():
-            rows.append([f"paper DTE, n = {n}"] + [_pct(v) for v in p["per_direction"]]
-                        + [_pct(p["average"], 2)])  # fmt: skip
+            rows.append(
+                [f"paper DTE, n = {n}"]
+                + [_pct(v) for v in p["per_direction"]]
+                + [_pct(p["average"], 2)]
+            )
     header = ["controller"] + [f"{d:g}°" for d in dirs] + ["average"]
     return markdown_table(header, rows)
 
@@ -273,10 +330,21 @@ def _beyond(metrics: Mapping[str, Any]) -> str:
                 _num(m.get("wall_time_s"), 1),
             ]
         )
-    header = ["protocol", "trials", "completion [95 % CI]", "collision", "timeout",
-              "time to goal (s)", "speed (m/s)", "min clearance mean / worst (m)",
-              "entered R_eff + D_safe", "slip-penalty share", "smoothness mean abs(Δa)",
-              "RMS / max dev. (m)", "wall (s)"]  # fmt: skip
+    header = [
+        "protocol",
+        "trials",
+        "completion [95 % CI]",
+        "collision",
+        "timeout",
+        "time to goal (s)",
+        "speed (m/s)",
+        "min clearance mean / worst (m)",
+        "entered R_eff + D_safe",
+        "slip-penalty share",
+        "smoothness mean abs(Δa)",
+        "RMS / max dev. (m)",
+        "wall (s)",
+    ]
     return markdown_table(header, rows)
 
 
@@ -285,9 +353,14 @@ def _repeat(metrics: Mapping[str, Any]) -> str:
     if not m:
         return ""
     rows = [
-        [m.get("n_runs"), _num(m.get("step_spread"), 2), _num(m.get("max_step_spread"), 2),
-         _num(m.get("hausdorff"), 2), ", ".join(m.get("outcomes", []))]
-    ]  # fmt: skip
+        [
+            m.get("n_runs"),
+            _num(m.get("step_spread"), 2),
+            _num(m.get("max_step_spread"), 2),
+            _num(m.get("hausdorff"), 2),
+            ", ".join(m.get("outcomes", [])),
+        ]
+    ]
     header = ["runs", "mean step spread (m)", "max step spread (m)", "Hausdorff (m)", "outcomes"]
     return markdown_table(header, rows)
 
@@ -298,23 +371,33 @@ def render_report(metrics: Mapping[str, Any], figures: Sequence[str] = ()) -> st
     label = _policy_label(meta)
     info = meta.get("policy") or {}
     out = ["# Evaluation report", ""]
-    out.append(f"- policy: `{info.get('name')}` ({info.get('kind')})"
-               + (f", file `{info['path']}`" if info.get("path") else ""))  # fmt: skip
+    out.append(
+        f"- policy: `{info.get('name')}` ({info.get('kind')})"
+        + (f", file `{info['path']}`" if info.get("path") else "")
+    )
     if info.get("privileged_keys"):
         out.append(f"- privileged inputs read by the policy: {info['privileged_keys']}")
     if meta.get("nstep") is not None:
         out.append(f"- training n-step: {meta['nstep']}, training seed: {meta.get('train_seed')}")
-    out.append(f"- test seed: {meta.get('seed')}, trials per protocol (per direction for "
-               f"multidir): {meta.get('trials')}")  # fmt: skip
+    out.append(
+        f"- test seed: {meta.get('seed')}, trials per protocol (per direction for "
+        f"multidir): {meta.get('trials')}"
+    )
     if meta.get("env_overrides"):
         out.append(f"- env overrides: `{json.dumps(meta['env_overrides'])}`")
-    out.append(f"- protocols: {', '.join(meta.get('protocols', []))}; total wall time "
-               f"{_num(meta.get('wall_time_s'), 1)} s on {meta.get('device', 'cpu')}")  # fmt: skip
+    out.append(
+        f"- protocols: {', '.join(meta.get('protocols', []))}; total wall time "
+        f"{_num(meta.get('wall_time_s'), 1)} s on {meta.get('device', 'cpu')}"
+    )
     out.append("")
     have = set(metrics) - {"meta"}
     if have & {"straight", "s_path", "obstacles"}:
-        out += ["## Path following and obstacle avoidance (Table 5 layout)", "",
-                _table5(metrics, label), ""]  # fmt: skip
+        out += [
+            "## Path following and obstacle avoidance (Table 5 layout)",
+            "",
+            _table5(metrics, label),
+            "",
+        ]
         out.append(
             "Deviation = mean distance from the true position to the reference (straight line "
             "/ dense S curve) over a trial's control steps, averaged over all trials (failed ones "
@@ -325,8 +408,12 @@ def render_report(metrics: Mapping[str, Any], figures: Sequence[str] = ()) -> st
         )
         out.append("")
     if have & {"straight", "s_path"}:
-        out += ["## Path following vs multi-step setting (Table 6 layout)", "",
-                _table6(metrics, label), ""]  # fmt: skip
+        out += [
+            "## Path following vs multi-step setting (Table 6 layout)",
+            "",
+            _table6(metrics, label),
+            "",
+        ]
     if "multidir" in have:
         md = metrics["multidir"]
         out += [

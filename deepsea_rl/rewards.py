@@ -35,7 +35,7 @@ def speed_reward(speed: torch.Tensor, k2: float, v_min: float) -> torch.Tensor:
 
 def slip_reward(slip: torch.Tensor, limit: float) -> torch.Tensor:
     """r_Slip (Eq. 14): -1 if the largest of the four slips exceeds ``limit`` else 0."""
-    return torch.where(slip.max(dim=-1).values > limit, -1.0, 0.0).to(slip.dtype)
+    return torch.where(slip.amax(dim=-1) > limit, -1.0, 0.0).to(slip.dtype)
 
 
 class StepOutcome(dict):

@@ -65,8 +65,13 @@ POLICY_NAMES = ("classical", "classical_privileged")
 
 
 def _default_offsets() -> tuple[float, ...]:
-    pos = (5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0, 75.0, 90.0, 110.0, 135.0)
+    pos = (5.0, 10.0, 20.0, 30.0, 45.0)
     return (0.0, *pos, *(-p for p in pos))
+
+
+def _default_turns() -> tuple[float, ...]:
+    pos = (30.0, 60.0, 90.0, 120.0, 150.0, 180.0)
+    return (*pos, *(-p for p in pos))
 
 
 @dataclass(frozen=True)
@@ -76,6 +81,8 @@ class ClassicalGains:
     # PD heading law -> side differential (action units, 2 = one side stopped)
     heading_kp: float = 4.0  # per rad of heading error
     heading_kd: float = 8.0  # per rad/s of yaw rate
+    gain_distance: float = 20.0  # m; k_p scales with D_RT / gain_distance below it (0 = off)
+    min_gain_fraction: float = 0.25  # floor of that k_p scaling, in (0, 1]
     max_differential: float = 2.0  # |s| cap, in (0, 2]
     cruise: float = 1.0  # outer-side track command in [-1, 1]
     slow_angle_deg: float = 60.0  # heading error above which both sides slow down
@@ -92,11 +99,20 @@ class ClassicalGains:
     clearance_weight: float = 4.0  # cost per m^2 of clearance shortfall below safety_margin
     contact_penalty: float = 1000.0  # cost of a predicted contact (+ 100 per m of depth)
     turn_weight: float = 1.0  # cost per rad of heading offset |δ|
+    hysteresis_weight: float = 0.0  # cost of a set-point against the current turn, per rad ...
+    hysteresis_rate: float = 0.1  # ... and per this yaw rate (rad/s)
+    graph_sides: int = 8  # visibility-graph nodes per (inflated) obstacle
+    graph_iters: int = 16  # shortest-path relaxations on that graph
     offsets_deg: tuple[float, ...] = dataclasses.field(default_factory=_default_offsets)
+    turns_deg: tuple[float, ...] = dataclasses.field(default_factory=_default_turns)
     # kinematic model
     tau_speed: float = 0.4  # s, first-order lag of the forward speed
     tau_yaw: float = 1.0  # s, first-order lag of the yaw rate
     table_levels: int = 9  # steady-state table resolution per side
+    # obstacle memory (fair version; 0 slots = stateless)
+    memory_slots: int = 0  # distinct obstacles remembered per env
+    memory_steps: int = 120  # control steps an unseen obstacle is remembered
+    memory_match: float = 3.0  # m, a new surface point this close to a slot's refreshes it
 
     def __post_init__(self) -> None:
         positive = (
@@ -108,9 +124,11 @@ class ClassicalGains:
             "rollout_dt",
             "tau_speed",
             "tau_yaw",
+            "hysteresis_rate",
         )
         non_negative = (
             "heading_kd",
+            "gain_distance",
             "slow_angle_deg",
             "slow_gain",
             "target_slack",
@@ -118,6 +136,7 @@ class ClassicalGains:
             "clearance_weight",
             "contact_penalty",
             "turn_weight",
+            "hysteresis_weight",
         )
         bad: list[str] = []
         for name in positive + non_negative:
@@ -128,6 +147,8 @@ class ClassicalGains:
                 kind = "positive" if name in positive else "non-negative"
                 bad.append(f"{name}={value!r} (must be a finite {kind} number)")
         if not bad:
+            if not 0.0 < self.min_gain_fraction <= 1.0:
+                bad.append(f"min_gain_fraction={self.min_gain_fraction!r} (must lie in (0, 1])")
             if self.max_differential > 2.0:
                 bad.append(f"max_differential={self.max_differential!r} (must be <= 2)")
             if not -1.0 <= self.cruise <= 1.0:
@@ -141,6 +162,18 @@ class ClassicalGains:
                 bad.append(f"rollout_dt={self.rollout_dt!r} (must be <= horizon_s)")
         if not isinstance(self.avoid, bool):
             bad.append(f"avoid={self.avoid!r} (must be a bool)")
+        for name, low in (
+            ("memory_slots", 0),
+            ("memory_steps", 1),
+            ("graph_sides", 3),
+            ("graph_iters", 1),
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                bad.append(f"{name}={value!r} (must be an integer >= {low})")
+        mm = self.memory_match
+        if isinstance(mm, bool) or not isinstance(mm, (int, float)) or not mm > 0:
+            bad.append(f"memory_match={mm!r} (must be a positive number)")
         if isinstance(self.table_levels, bool) or not isinstance(self.table_levels, int):
             bad.append(f"table_levels={self.table_levels!r} (must be an integer >= 3)")
         elif self.table_levels < 3:
@@ -155,6 +188,14 @@ class ClassicalGains:
             bad.append(f"offsets_deg={self.offsets_deg!r} (must contain 0)")
         else:
             object.__setattr__(self, "offsets_deg", offsets)
+        try:
+            turns = tuple(float(v) for v in self.turns_deg)
+        except (TypeError, ValueError):
+            turns = (math.nan,)
+        if not all(math.isfinite(v) and abs(v) <= 180.0 for v in turns):
+            bad.append(f"turns_deg={self.turns_deg!r} (must be a list in [-180, 180])")
+        else:
+            object.__setattr__(self, "turns_deg", turns)
         if bad:
             raise ValueError("invalid classical policy gains: " + "; ".join(bad))
 
@@ -175,6 +216,7 @@ class ClassicalGains:
         """Plain dict (offsets as a list), e.g. for logs and YAML."""
         out = dataclasses.asdict(self)
         out["offsets_deg"] = list(self.offsets_deg)
+        out["turns_deg"] = list(self.turns_deg)
         return out
 
 
@@ -248,31 +290,78 @@ def decode_observation(obs: torch.Tensor, track_gauge: float = 1.88) -> dict[str
     }
 
 
-def _geodesic(
-    p: torch.Tensor, target: torch.Tensor, centre: torch.Tensor, radius: torch.Tensor
+def _blocked(
+    a: torch.Tensor, b: torch.Tensor, centre: torch.Tensor, radius: torch.Tensor
 ) -> torch.Tensor:
-    """Shortest path length p -> target around a disc (straight where the segment is clear).
+    """True where segment a -> b cuts any disc; discs containing ``a`` are ignored (leaving one).
 
-    ``p``, ``target``, ``centre`` [..., 2], ``radius`` [...]; where either end is inside the
-    disc the straight distance is returned.
+    ``a`` [B, X, 2], ``b`` [B, Y, 2], ``centre`` [B, K, 2], ``radius`` [B, K] (0 = no disc);
+    returns [B, X, Y].
     """
-    a = p - centre
-    b = target - centre
-    la, lb = a.norm(dim=-1), b.norm(dim=-1)
-    straight = (target - p).norm(dim=-1)
-    seg = target - p
-    t = ((-a * seg).sum(-1) / (seg * seg).sum(-1).clamp(min=1e-9)).clamp(0.0, 1.0)
-    closest = (a + t.unsqueeze(-1) * seg).norm(dim=-1)
-    outside = (la > radius) & (lb > radius)
-    blocked = outside & (closest < radius)
-    la_s = torch.maximum(la, radius + 1e-6)
-    lb_s = torch.maximum(lb, radius + 1e-6)
-    ta = torch.sqrt((la_s**2 - radius**2).clamp(min=0.0))
-    tb = torch.sqrt((lb_s**2 - radius**2).clamp(min=0.0))
-    cos_g = ((a * b).sum(-1) / (la_s * lb_s)).clamp(-1.0, 1.0)
-    arc = torch.acos(cos_g) - torch.acos(radius / la_s) - torch.acos(radius / lb_s)
-    around = ta + tb + radius * arc.clamp(min=0.0)
-    return torch.where(blocked, around, straight)
+    a4 = a[:, :, None, None, :]
+    d = b[:, None, :, None, :] - a4
+    rel = centre[:, None, None, :, :] - a4
+    t = ((rel * d).sum(-1) / (d * d).sum(-1).clamp(min=1e-9)).clamp(0.0, 1.0)
+    gap = (rel - t.unsqueeze(-1) * d).norm(dim=-1)
+    rad = radius[:, None, None, :]
+    inside_a = rel.norm(dim=-1) < rad
+    return ((gap < rad * (1.0 - 1e-4)) & ~inside_a).any(dim=-1)
+
+
+def _cost_to_go_graph(
+    target: torch.Tensor,
+    centre: torch.Tensor,
+    radius: torch.Tensor,
+    sides: int,
+    iters: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Visibility-graph cost-to-go to ``target`` around discs (shortest path over their hulls).
+
+    Nodes are ``sides`` points around each disc, on the circumscribed polygon (so consecutive
+    nodes of a disc see each other); nodes inside another disc are dropped. Returns the nodes
+    [B, K*sides, 2] and their path length to the target [B, K*sides] (inf = no path found in
+    ``iters`` relaxations). ``radius`` 0 marks an empty slot.
+    """
+    bsz, k = radius.shape
+    ang = torch.arange(sides, device=radius.device, dtype=radius.dtype) * (2 * math.pi / sides)
+    ring = torch.stack((torch.cos(ang), torch.sin(ang)), dim=-1)  # [S, 2]
+    scale = (radius / math.cos(math.pi / sides) * 1.02).unsqueeze(-1).unsqueeze(-1)
+    nodes = (centre.unsqueeze(2) + scale * ring).reshape(bsz, k * sides, 2)
+    owner_ok = (radius > 0).repeat_interleave(sides, dim=1)
+    inside = ((nodes.unsqueeze(2) - centre.unsqueeze(1)).norm(dim=-1) < radius.unsqueeze(1)).any(-1)
+    ok = owner_ok & ~inside
+    to_t = (nodes - target.unsqueeze(1)).norm(dim=-1)
+    vis_t = ~_blocked(nodes, target.unsqueeze(1), centre, radius).squeeze(-1)
+    dist = torch.where(ok & vis_t, to_t, math.inf)
+    w = (nodes.unsqueeze(2) - nodes.unsqueeze(1)).norm(dim=-1)
+    vis = ~_blocked(nodes, nodes, centre, radius) & ok.unsqueeze(1) & ok.unsqueeze(2)
+    w = torch.where(vis, w, math.inf)
+    for _ in range(iters):
+        new = torch.minimum(dist, (w + dist.unsqueeze(1)).min(dim=-1).values)
+        if torch.equal(new, dist):
+            break
+        dist = new
+    return nodes, torch.where(ok, dist, math.inf)
+
+
+def _cost_to_go(
+    points: torch.Tensor,
+    target: torch.Tensor,
+    centre: torch.Tensor,
+    radius: torch.Tensor,
+    nodes: torch.Tensor,
+    node_dist: torch.Tensor,
+    stuck: float,
+) -> torch.Tensor:
+    """Cost-to-go [B, P] of ``points`` [B, P, 2]: straight if the target is visible, else via
+    the best visible graph node; ``stuck`` m added to the straight distance if neither."""
+    straight = (target.unsqueeze(1) - points).norm(dim=-1)
+    vis_t = ~_blocked(points, target.unsqueeze(1), centre, radius).squeeze(-1)
+    vis_n = ~_blocked(points, nodes, centre, radius)
+    via = (points.unsqueeze(2) - nodes.unsqueeze(1)).norm(dim=-1) + node_dist.unsqueeze(1)
+    via = torch.where(vis_n, via, math.inf).min(dim=-1).values
+    out = torch.where(vis_t, straight, via)
+    return torch.where(torch.isfinite(out), out, straight + stuck)
 
 
 class _PlannerCore(TensorDictModuleBase):
@@ -292,14 +381,27 @@ class _PlannerCore(TensorDictModuleBase):
         self.register_buffer("w_table", w)
         offsets = torch.tensor([math.radians(d) for d in gains.offsets_deg])
         self.register_buffer("offsets", offsets)
+        turns = torch.tensor([math.radians(d) for d in gains.turns_deg])
+        self.register_buffer("turns", turns)
 
     # ---------------------------------------------------------------- control law
+    def gain_scale(self, target_distance: torch.Tensor) -> torch.Tensor:
+        """k_p schedule: ``clip(D_RT / gain_distance, min_gain_fraction, 1)`` (noise vs. distance).
+
+        The bearing of a target ``d`` m away carries ~0.45/d rad of sensor noise (Eq. 5); scaling
+        k_p with ``d`` keeps the noise-driven differential (and the speed it costs) bounded.
+        """
+        g = self.gains
+        if g.gain_distance <= 0:
+            return torch.ones_like(target_distance)
+        return (target_distance / g.gain_distance).clamp(g.min_gain_fraction, 1.0)
+
     def side_commands(
-        self, heading_error: torch.Tensor, yaw_rate: torch.Tensor
+        self, heading_error: torch.Tensor, yaw_rate: torch.Tensor, kp_scale: torch.Tensor | float = 1.0
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """PD law: heading error (rad, + = turn left) and yaw rate -> (left, right) commands."""
         g = self.gains
-        s = (g.heading_kp * heading_error - g.heading_kd * yaw_rate).clamp(
+        s = (g.heading_kp * kp_scale * heading_error - g.heading_kd * yaw_rate).clamp(
             -g.max_differential, g.max_differential
         )
         slow = g.slow_gain * (heading_error.abs() - math.radians(g.slow_angle_deg)).clamp(min=0.0)
@@ -335,6 +437,7 @@ class _PlannerCore(TensorDictModuleBase):
         mask: torch.Tensor,
         speed: torch.Tensor,
         yaw_rate: torch.Tensor,
+        kp_scale: torch.Tensor,
     ) -> torch.Tensor:
         """Best heading set-point (rad, robot frame) for each row.
 
@@ -343,6 +446,7 @@ class _PlannerCore(TensorDictModuleBase):
             obstacles: [B, K, 3] (x, y, radius) in the robot frame, m.
             mask: [B, K] valid obstacles.
             speed, yaw_rate: [B] current forward speed (m/s) and yaw rate (rad/s).
+            kp_scale: [B] k_p schedule of :meth:`gain_scale`.
         """
         g = self.gains
         bsz = target.shape[0]
@@ -353,13 +457,28 @@ class _PlannerCore(TensorDictModuleBase):
         if rows.numel() < bsz:  # plan only where an obstacle is known
             out = bearing.clone()
             out[rows] = self.plan(
-                target[rows], obstacles[rows], mask[rows], speed[rows], yaw_rate[rows]
+                target[rows],
+                obstacles[rows],
+                mask[rows],
+                speed[rows],
+                yaw_rate[rows],
+                kp_scale[rows],
             )
             return out
-        c = self.offsets.numel()
-        theta = (bearing.unsqueeze(1) + self.offsets).reshape(-1)  # [B*C]
+        # candidate set-points (robot frame, NOT wrapped: the sign of a set-point is its turn
+        # direction): target bearing + offsets, and turns relative to the current heading
+        theta_b = torch.cat(
+            (
+                bearing.unsqueeze(1) + self.offsets,
+                self.turns.unsqueeze(0).expand(bsz, -1),
+            ),
+            dim=1,
+        )
+        c = theta_b.shape[1]
+        turn_cost = _wrap(theta_b - bearing.unsqueeze(1)).abs()
+        theta = theta_b.reshape(-1)  # [B*C]
         rep = lambda t: t.repeat_interleave(c, dim=0)  # noqa: E731
-        v, w = rep(speed), rep(yaw_rate)
+        v, w, kps = rep(speed), rep(yaw_rate), rep(kp_scale)
         x = torch.zeros_like(v)
         y = torch.zeros_like(v)
         psi = torch.zeros_like(v)
@@ -371,7 +490,7 @@ class _PlannerCore(TensorDictModuleBase):
         av = math.exp(-dt / g.tau_speed)
         aw = math.exp(-dt / g.tau_yaw)
         for _ in range(max(1, int(round(g.horizon_s / dt)))):
-            left, right = self.side_commands(_wrap(theta - psi), w)
+            left, right = self.side_commands(theta - psi, w, kps)
             vss, wss = self._steady(left, right)
             v = vss + (v - vss) * av
             w = wss + (w - wss) * aw
@@ -383,21 +502,25 @@ class _PlannerCore(TensorDictModuleBase):
             surf = (obs[..., :2] - p.unsqueeze(1)).norm(dim=-1) - obs[..., 2] - reach
             surf = torch.where(valid, surf, math.inf).min(dim=-1).values
             min_clear = torch.minimum(min_clear, surf)
-        p_end = torch.stack((x, y), dim=-1)
-        tgt = rep(target)
-        infl = obs[..., 2] + reach + g.safety_margin
-        ctg = _geodesic(p_end.unsqueeze(1), tgt.unsqueeze(1), obs[..., :2], infl)
-        ctg = torch.where(valid, ctg, (tgt - p_end).norm(dim=-1, keepdim=True))
-        ctg = ctg.max(dim=-1).values
+        p_end = torch.stack((x, y), dim=-1).view(bsz, c, 2)
+        infl = torch.where(mask, obstacles[..., 2] + reach + g.safety_margin, 0.0)
+        nodes, node_dist = _cost_to_go_graph(
+            target, obstacles[..., :2], infl, g.graph_sides, g.graph_iters
+        )
+        ctg = _cost_to_go(p_end, target, obstacles[..., :2], infl, nodes, node_dist, 50.0)
+        ctg = ctg.reshape(-1)
         short = (g.safety_margin - min_clear).clamp(min=0.0)
         contact = (-min_clear).clamp(min=0.0)
         cost = (
             ctg
             + g.clearance_weight * short**2
             + torch.where(min_clear < 0, g.contact_penalty + 100.0 * contact, 0.0)
-        ).view(bsz, c) + g.turn_weight * self.offsets.abs()
+        ).view(bsz, c) + g.turn_weight * turn_cost
+        if g.hysteresis_weight > 0:  # stateless hysteresis: the yaw rate remembers the turn
+            reverse = (-yaw_rate.unsqueeze(-1) * theta_b).clamp(min=0.0) / g.hysteresis_rate
+            cost = cost + g.hysteresis_weight * reverse
         best = cost.argmin(dim=-1)
-        return bearing + self.offsets[best]
+        return theta_b.gather(1, best.unsqueeze(-1)).squeeze(-1)
 
     def command(
         self,
@@ -408,27 +531,40 @@ class _PlannerCore(TensorDictModuleBase):
         yaw_rate: torch.Tensor,
     ) -> torch.Tensor:
         """Action [B, 4] in [-1, 1] (L1 L2 R1 R2) from the robot-frame picture."""
-        setpoint = self.plan(target, obstacles, mask, speed, yaw_rate)
-        left, right = self.side_commands(_wrap(setpoint), yaw_rate)
+        kp_scale = self.gain_scale(target.norm(dim=-1))
+        setpoint = self.plan(target, obstacles, mask, speed, yaw_rate, kp_scale)
+        left, right = self.side_commands(setpoint, yaw_rate, kp_scale)
         return torch.stack((left, left, right, right), dim=-1).clamp(-1.0, 1.0)
 
 
 class ClassicalPolicy(_PlannerCore):
-    """Fair classical controller: reads only ``"observation"``, writes ``"action"``."""
+    """Fair classical controller: reads only ``"observation"``, writes ``"action"``.
+
+    Stateless by default. With ``memory_slots > 0`` it keeps, per env, the last view of up to
+    that many distinct obstacles (dead-reckoned from the observed side speeds, forgotten after
+    ``memory_steps``), so an obstacle that stops being the nearest one is still avoided. The
+    memory of an env is cleared when its observation has the reset signature (V_L = V_R = 0,
+    zero accelerations and slips: only a freshly reset env shows it) or when the batch shape
+    changes; a repeated call with an identical observation does not advance it.
+    """
 
     privileged = False
     name = "classical"
     in_keys = ["observation"]
     out_keys = ["action"]
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        obs = tensordict.get("observation")
-        lead = obs.shape[:-1]
-        flat = obs.reshape(-1, obs.shape[-1]).float()
-        d = decode_observation(flat, self.robot.track_gauge)
+    def __init__(self, gains: ClassicalGains, env_config: EnvConfig | None = None) -> None:
+        super().__init__(gains, env_config)
+        self.control_dt = float(self.robot.control_dt)
+        self._memory: dict[str, torch.Tensor] | None = None
+
+    def reset_memory(self) -> None:
+        """Forget every remembered obstacle (all envs)."""
+        self._memory = None
+
+    def observed_obstacle(self, d: dict[str, torch.Tensor], target: torch.Tensor):
+        """Assumed disc (centre [B, 2], radius [B]) and surface point [B, 2] of the observation."""
         g = self.gains
-        bt = -d["phi_rt"]
-        target = d["d_rt"].unsqueeze(-1) * torch.stack((torch.cos(bt), torch.sin(bt)), dim=-1)
         bo = -d["phi_ro"]
         u = torch.stack((torch.cos(bo), torch.sin(bo)), dim=-1)
         surface = d["d_ro"].unsqueeze(-1) * u
@@ -439,11 +575,92 @@ class ClassicalPolicy(_PlannerCore):
         bound = ((rel * rel).sum(-1) - margin**2) / denom.clamp(min=1e-6)
         bound = torch.where(denom > 1e-6, bound, torch.full_like(bound, math.inf))
         radius = bound.clamp(max=g.assumed_radius).clamp(min=g.min_radius)
-        centre = surface + radius.unsqueeze(-1) * u
-        obstacles = torch.cat((centre, radius.unsqueeze(-1)), dim=-1).unsqueeze(1)
-        action = self.command(
-            target, obstacles, d["detected"].unsqueeze(-1), d["speed"], d["yaw_rate"]
-        )
+        return surface + radius.unsqueeze(-1) * u, radius, surface
+
+    def _remember(
+        self, obs: torch.Tensor, d: dict[str, torch.Tensor], centre, radius, surface, extra_reset
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Update the per-env obstacle memory; return obstacles [B, M, 3] and mask [B, M]."""
+        g = self.gains
+        n, m = obs.shape[0], g.memory_slots
+        mem = self._memory
+        if mem is None or mem["obs"].shape != obs.shape or mem["obs"].device != obs.device:
+            mem = {
+                "obs": torch.full_like(obs, math.nan),
+                "surface": torch.zeros(n, m, 2, device=obs.device),
+                "centre": torch.zeros(n, m, 2, device=obs.device),
+                "radius": torch.ones(n, m, device=obs.device),
+                "age": torch.full((n, m), math.inf, device=obs.device),
+                "speed": torch.zeros(n, device=obs.device),
+                "yaw_rate": torch.zeros(n, device=obs.device),
+            }
+        fresh = (obs[:, 4] == -1.0) & (obs[:, 5] == -1.0) & (obs[:, 7] == 0.0)
+        fresh = fresh & (obs[:, 8:12] == 0.0).all(dim=-1)
+        if extra_reset is not None:
+            fresh = fresh | extra_reset
+        repeat = (obs == mem["obs"]).all(dim=-1) & ~fresh
+        moved = ~fresh & ~repeat
+        # dead reckoning over the last control step (trapezoidal speeds, midpoint heading)
+        dpsi = 0.5 * (mem["yaw_rate"] + d["yaw_rate"]) * self.control_dt
+        dist = 0.5 * (mem["speed"] + d["speed"]) * self.control_dt
+        dpsi = torch.where(moved, dpsi, 0.0)
+        dist = torch.where(moved, dist, 0.0)
+        shift = dist.unsqueeze(-1) * torch.stack((torch.cos(0.5 * dpsi), torch.sin(0.5 * dpsi)), -1)
+        cos_d, sin_d = torch.cos(dpsi).view(n, 1), torch.sin(dpsi).view(n, 1)
+
+        def move(p: torch.Tensor) -> torch.Tensor:
+            q = p - shift.unsqueeze(1)
+            return torch.stack(
+                (cos_d * q[..., 0] + sin_d * q[..., 1], -sin_d * q[..., 0] + cos_d * q[..., 1]), -1
+            )
+
+        surf_m, cent_m = move(mem["surface"]), move(mem["centre"])
+        age = torch.where(moved.unsqueeze(-1), mem["age"] + 1.0, mem["age"])
+        age = torch.where(fresh.unsqueeze(-1), math.inf, age)
+        age = torch.where(age > g.memory_steps, math.inf, age)
+        # associate the observation with the slot whose surface point is nearest (if close)
+        detected = d["detected"]
+        gap = (surf_m - surface.unsqueeze(1)).norm(dim=-1)
+        gap = torch.where(torch.isfinite(age), gap, math.inf)
+        near_gap, near = gap.min(dim=-1)
+        oldest = torch.where(torch.isfinite(age), age, 1e9).argmax(dim=-1)
+        slot = torch.where(near_gap < g.memory_match, near, oldest)
+        write = detected & ~repeat
+        rows = torch.arange(n, device=obs.device)
+        hit = torch.zeros(n, m, dtype=torch.bool, device=obs.device)
+        hit[rows, slot] = write
+        surf_m = torch.where(hit.unsqueeze(-1), surface.unsqueeze(1), surf_m)
+        cent_m = torch.where(hit.unsqueeze(-1), centre.unsqueeze(1), cent_m)
+        rad_m = torch.where(hit, radius.unsqueeze(1), mem["radius"])
+        age = torch.where(hit, 0.0, age)
+        self._memory = {
+            "obs": obs.clone(),
+            "surface": surf_m,
+            "centre": cent_m,
+            "radius": rad_m,
+            "age": age,
+            "speed": d["speed"].clone(),
+            "yaw_rate": d["yaw_rate"].clone(),
+        }
+        return torch.cat((cent_m, rad_m.unsqueeze(-1)), dim=-1), torch.isfinite(age)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get("observation")
+        lead = obs.shape[:-1]
+        flat = obs.reshape(-1, obs.shape[-1]).float()
+        d = decode_observation(flat, self.robot.track_gauge)
+        bt = -d["phi_rt"]
+        target = d["d_rt"].unsqueeze(-1) * torch.stack((torch.cos(bt), torch.sin(bt)), dim=-1)
+        centre, radius, surface = self.observed_obstacle(d, target)
+        if self.gains.memory_slots > 0:
+            is_init = tensordict.get("is_init", None)
+            if is_init is not None:
+                is_init = is_init.reshape(-1).to(torch.bool)
+            obstacles, mask = self._remember(flat, d, centre, radius, surface, is_init)
+        else:
+            obstacles = torch.cat((centre, radius.unsqueeze(-1)), dim=-1).unsqueeze(1)
+            mask = d["detected"].unsqueeze(-1)
+        action = self.command(target, obstacles, mask, d["speed"], d["yaw_rate"])
         tensordict.set("action", action.reshape(*lead, 4).to(obs.dtype))
         return tensordict
 

@@ -1,0 +1,31 @@
+# algo group: TD3 + Dynamic Multi-Step Update (SPEC §5, Table 4) and the training pipeline.
+# Table 4 values are marked [T4]; [R] = reconstructed / ours.
+name: td3
+gamma: 0.95  # [T4] discount
+actor_lr: 1.0e-4  # [T4]
+critic_lr: 1.0e-4  # [T4]
+tau: 0.0005  # [T4] Polyak rate of the target networks
+buffer_size: 32000  # [T4] replay capacity (n-step transitions)
+batch_size: 512  # [T4]
+policy_noise: 0.2  # [T4] target policy smoothing sigma1
+noise_clip: 0.5  # [T4] clip c of the smoothing noise
+exploration_sigma: 0.1  # [T4] sigma2; decays as sigma2 * decay^(t / decay_every), t = env frames
+exploration_decay: 0.9  # [T4]
+exploration_decay_every: 5000  # [T4] env frames
+policy_delay: 2  # [T4] actor + target update every 2nd critic update
+nstep: 5  # [T4] n of the n-step (DMSU) target; the paper compares 1..6, 5 is its best
+loss_function: l2  # critic loss (l2 = MSE, smooth_l1, l1)
+actor_hidden: [256, 256]  # [R] hidden widths (not given in the paper)
+critic_hidden: [256, 256]  # [R]
+# pipeline [R]
+num_envs: 64  # parallel envs of the batched MiningEnv (env.num_envs follows this value)
+steps_per_batch: 8  # batched env steps per collector batch: frames_per_batch = num_envs * this
+updates_per_frame: 0.25  # TD3 updates per collected env frame (0.25 = 16 per batched step of 64)
+warmup_frames: 10000  # uniform random actions in [-1, 1] and no updates for this many frames
+sample_chunk: 64  # updates whose batches are drawn from the buffer in one sample call
+# speed [R]
+device: cpu  # cpu | cuda | cuda:N
+num_threads: null  # torch.set_num_threads for the run (null = torch's default)
+matmul_precision: highest  # torch.set_float32_matmul_precision: highest | high | medium (bf16 on AMX CPUs)
+fused_adam: true  # single-kernel Adam
+compile: false  # torch.compile the TD3 update (true or a dict of torch.compile kwargs)

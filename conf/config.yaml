@@ -1,0 +1,43 @@
+# Primary config of train.py (Hydra). Run: python train.py env=dte algo.nstep=5
+# Sweep:  python train.py -m env=roe,ope,dte algo.nstep=1,2,3,4,5,6 seed=1,2,3
+# Parallel sweep: add hydra/launcher=joblib (hydra.launcher.n_jobs=2).
+defaults:
+  - env: dte
+  - robot: pioneer2
+  - soil: default
+  - noise: default
+  - reward: paper
+  - algo: td3
+  - logger: csv
+  - _self_
+
+seed: 24  # [T4] seeds torch (network init, exploration and target noise), the env, the sampler
+resume: null  # checkpoint file or run dir to continue (same overrides as the original run)
+
+env:
+  num_envs: ${algo.num_envs}  # training envs are set by algo.num_envs
+
+train:
+  episodes: null  # stop after this many completed episodes (paper: 8000) ...
+  frames: 2000000  # ... or after this many env frames (whichever is set; both: first reached)
+  max_minutes: null  # optional wall-clock cap for this process
+  log_every_frames: 10000  # scalars every this many env frames
+  rate_window: 100  # episodes in the success / collision / timeout rate window
+  checkpoint_every_minutes: 10  # periodic checkpoints/last.pt (+ actor_<frames>.pt snapshot)
+  save_buffer: true  # include the replay buffer in full checkpoints (needed for exact resume)
+  trajectory_every: 0  # >0: save every k-th episode of env 0 step by step under trajectories/
+  export: true  # write actor_exported.pt2 (torch.export) at the end
+  progress: true  # tqdm bar
+
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    # job number + its overrides, cut to 120 characters (file names have a 255 limit)
+    subdir: ${hydra.job.num}_${deepsea_trunc:${hydra.job.override_dirname},120}
+  job:
+    chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [resume, train.progress, hydra.launcher.n_jobs]

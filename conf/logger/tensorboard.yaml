@@ -1,0 +1,3 @@
+# logger group: torchrl TensorboardLogger -> <run dir>/<exp_name>/ (needs `pip install tensorboard`)
+backend: tensorboard
+exp_name: logs

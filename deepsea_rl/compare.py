@@ -1,0 +1,594 @@
+"""Compare evaluation runs across training seeds and n-step settings (Tables 6/7 with CIs).
+
+Usage::
+
+    python -m deepsea_rl.compare EVAL_DIR [EVAL_DIR ...] --out DIR [--labels 1,1,5,5]
+                                 [--baseline 1] [--reps 2000] [--seed 0]
+
+Each ``EVAL_DIR`` is an ``evaluate.py`` output directory (its ``metrics.json``). Runs are grouped
+by their label: the n of the n-step update read from the checkpoint's training config
+(``metrics.json`` ``meta.nstep``), unless ``--labels`` gives one (a comma list aligned with the
+directories; an empty item keeps the config's n). Within a group, each run is one training
+seed. Per group and metric the outputs give every seed's value, mean, std, IQM and 95 %
+bootstrap confidence intervals (percentile, ``--reps`` resamples of the runs; stratified per
+direction for the multi-directional completion, as in rliable), and the difference of each
+group's mean to the ``--baseline`` group with its bootstrap CI, so "n = 5 beats n = 1" is shown
+rather than assumed. Writes ``comparison.json``, ``comparison.md``, ``comparison.csv`` and
+``metric_vs_n.png`` into ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from deepsea_rl.report import (
+    PAPER_DIRECTIONS_DEG,
+    PAPER_TABLE6,
+    PAPER_TABLE7,
+    jsonable,
+    markdown_table,
+    write_json,
+)
+
+__all__ = [
+    "METRICS",
+    "CompareError",
+    "iqm",
+    "stratified_bootstrap_ci",
+    "difference_ci",
+    "load_run",
+    "compare_runs",
+    "render_comparison",
+    "plot_metric_vs_n",
+    "main",
+]
+
+#: metric name -> (path in metrics.json, label, unit). ``multidir_completion`` is per direction.
+METRICS: dict[str, tuple[tuple[str, ...], str, str]] = {
+    "straight_deviation": (("straight", "deviation"), "straight dev.", "m"),
+    "straight_speed": (("straight", "average_speed"), "straight speed", "m/s"),
+    "s_deviation": (("s_path", "deviation"), "S dev.", "m"),
+    "s_speed": (("s_path", "average_speed"), "S speed", "m/s"),
+    "obstacle_completion": (("obstacles", "completion_rate"), "OPE completion", ""),
+    "multidir_completion": (
+        ("multidir", "completion_rate", "per_direction"),
+        "8-direction completion",
+        "",
+    ),
+}
+PAPER_KEY = {
+    "straight_deviation": "straight_dev",
+    "straight_speed": "straight_speed",
+    "s_deviation": "s_dev",
+    "s_speed": "s_speed",
+}
+
+
+class CompareError(ValueError):
+    """Bad comparison input (missing metrics.json, label count mismatch, ...)."""
+
+
+# --------------------------------------------------------------------------------------------
+# statistics (numpy)
+# --------------------------------------------------------------------------------------------
+def iqm(scores: np.ndarray) -> float:
+    """Interquartile mean of all entries: mean of the middle 50 % (rliable / scipy
+    ``trim_mean(x, 0.25)``: ``floor(0.25 n)`` values dropped at each end)."""
+    x = np.sort(np.asarray(scores, dtype=np.float64).ravel())
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return float("nan")
+    k = int(math.floor(0.25 * x.size))
+    return float(x[k : x.size - k].mean())
+
+
+def _mean(scores: np.ndarray) -> float:
+    x = np.asarray(scores, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if x.size else float("nan")
+
+
+def _resample(scores: np.ndarray, rng: np.random.Generator, reps: int) -> np.ndarray:
+    """``[reps, R, K]`` resamples of the ``R`` runs, independently per task column."""
+    r, k = scores.shape
+    idx = rng.integers(0, r, size=(reps, r, k))
+    return scores[idx, np.arange(k)[None, None, :]]
+
+
+def stratified_bootstrap_ci(
+    scores: np.ndarray,
+    statistic: Callable[[np.ndarray], float] = _mean,
+    reps: int = 2000,
+    alpha: float = 0.05,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """``(point, low, high)``: percentile bootstrap CI of ``statistic`` over runs.
+
+    Args:
+        scores: ``[R runs, K tasks]`` (a 1-d array is one task). Each task column resamples its
+            ``R`` runs with replacement independently (rliable's stratified bootstrap).
+        statistic: maps a ``[R, K]`` array to a float (default: mean of the finite entries).
+        reps: bootstrap resamples; alpha: 1 - confidence level.
+
+    With a single run the interval collapses to the point value.
+    """
+    s = np.asarray(scores, dtype=np.float64)
+    if s.ndim == 1:
+        s = s[:, None]
+    point = statistic(s)
+    if s.shape[0] < 2:
+        return point, point, point
+    rng = np.random.default_rng(seed)
+    boot = np.array([statistic(b) for b in _resample(s, rng, reps)])
+    boot = boot[np.isfinite(boot)]
+    if boot.size == 0:
+        return point, float("nan"), float("nan")
+    lo, hi = np.quantile(boot, [alpha / 2, 1 - alpha / 2])
+    return point, float(lo), float(hi)
+
+
+def difference_ci(
+    a: np.ndarray, b: np.ndarray, reps: int = 2000, alpha: float = 0.05, seed: int = 0
+) -> tuple[float, float, float]:
+    """``(mean(a) - mean(b), low, high)``: bootstrap CI resampling each group's runs (rows)."""
+    a = np.asarray(a, dtype=np.float64).reshape(len(a), -1)
+    b = np.asarray(b, dtype=np.float64).reshape(len(b), -1)
+    point = _mean(a) - _mean(b)
+    if len(a) < 2 and len(b) < 2:
+        return point, point, point
+    rng = np.random.default_rng(seed)
+    ra = _resample(a, rng, reps).reshape(reps, -1)
+    rb = _resample(b, rng, reps).reshape(reps, -1)
+    diff = np.nanmean(ra, axis=1) - np.nanmean(rb, axis=1)
+    lo, hi = np.quantile(diff[np.isfinite(diff)], [alpha / 2, 1 - alpha / 2])
+    return point, float(lo), float(hi)
+
+
+# --------------------------------------------------------------------------------------------
+# runs
+# --------------------------------------------------------------------------------------------
+def _get(d: Any, path: Sequence[str]) -> Any:
+    for key in path:
+        if not isinstance(d, Mapping) or key not in d:
+            return None
+        d = d[key]
+    return d
+
+
+def load_run(directory: str | Path) -> dict[str, Any]:
+    """``{"dir", "nstep", "train_seed", "test_seed", "trials", "values": {metric: array}}``."""
+    directory = Path(directory)
+    path = directory / "metrics.json"
+    if not path.is_file():
+        raise CompareError(f"{str(directory)!r} has no metrics.json (not an evaluate.py output)")
+    try:
+        metrics = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise CompareError(f"{str(path)!r} is not valid JSON: {err}") from None
+    meta = metrics.get("meta", {})
+    values: dict[str, np.ndarray] = {}
+    for name, (keys, _, _) in METRICS.items():
+        v = _get(metrics, keys)
+        if isinstance(v, Mapping):  # per-direction dict
+            dirs = [f"{d:g}" for d in _get(metrics, ("multidir", "directions_deg")) or []]
+            v = [v.get(d) for d in dirs] if dirs else list(v.values())
+            values[name] = np.array([np.nan if x is None else x for x in v], dtype=np.float64)
+            values[name + "_directions"] = np.array(dirs, dtype=object)
+        elif v is not None:
+            values[name] = np.array([v], dtype=np.float64)
+    return {
+        "dir": str(directory),
+        "nstep": meta.get("nstep"),
+        "train_seed": meta.get("train_seed"),
+        "test_seed": meta.get("seed"),
+        "trials": meta.get("trials"),
+        "policy": (meta.get("policy") or {}).get("name"),
+        "values": values,
+    }
+
+
+def _label_key(label: Any) -> tuple[int, float, str]:
+    try:
+        return (0, float(label), str(label))
+    except (TypeError, ValueError):
+        return (1, 0.0, str(label))
+
+
+def _assign_labels(runs: list[dict[str, Any]], labels: Sequence[str] | None) -> list[str]:
+    if labels is not None and len(labels) != len(runs):
+        raise CompareError(f"--labels has {len(labels)} items for {len(runs)} run directories")
+    out = []
+    for i, run in enumerate(runs):
+        given = labels[i].strip() if labels is not None else ""
+        if given:
+            if given.startswith("n="):
+                given = given[2:]
+            if run["nstep"] is not None and str(run["nstep"]) != given:
+                print(
+                    f"note: {run['dir']}: label {given!r} overrides the config's n = "
+                    f"{run['nstep']}",
+                    file=sys.stderr,
+                )
+            out.append(given)
+        elif run["nstep"] is not None:
+            out.append(str(run["nstep"]))
+        else:
+            raise CompareError(
+                f"{run['dir']}: no n-step in its checkpoint config; give it with --labels"
+            )
+    return out
+
+
+def compare_runs(
+    dirs: Sequence[str | Path],
+    labels: Sequence[str] | None = None,
+    baseline: str | None = None,
+    reps: int = 2000,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Group the runs by label and compute the per-group statistics (see the module docstring)."""
+    if not dirs:
+        raise CompareError("give at least one evaluation directory")
+    if reps < 1:
+        raise CompareError(f"--reps must be >= 1, got {reps}")
+    runs = [load_run(d) for d in dirs]
+    run_labels = _assign_labels(runs, labels)
+    test_sets = {(r["test_seed"], r["trials"]) for r in runs}
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for lab, run in zip(run_labels, runs, strict=True):
+        groups.setdefault(lab, []).append(run)
+    order = sorted(groups, key=_label_key)
+    if baseline is None:
+        baseline = order[0]
+    elif baseline.startswith("n="):
+        baseline = baseline[2:]
+    if baseline not in groups:
+        raise CompareError(f"baseline {baseline!r} is not one of the labels {order}")
+
+    def scores(group: list[dict[str, Any]], metric: str) -> np.ndarray | None:
+        rows = [r["values"][metric] for r in group if metric in r["values"]]
+        if not rows or len({len(x) for x in rows}) != 1:
+            return None
+        return np.vstack(rows)
+
+    out_groups: dict[str, Any] = {}
+    for lab in order:
+        group = groups[lab]
+        entry: dict[str, Any] = {
+            "n_runs": len(group),
+            "dirs": [r["dir"] for r in group],
+            "train_seeds": [r["train_seed"] for r in group],
+            "metrics": {},
+        }
+        for metric in METRICS:
+            s = scores(group, metric)
+            if s is None:
+                continue
+            per_run = np.nanmean(s, axis=1)
+            mean, mlo, mhi = stratified_bootstrap_ci(s, _mean, reps, seed=seed)
+            iq, ilo, ihi = stratified_bootstrap_ci(s, iqm, reps, seed=seed)
+            m: dict[str, Any] = {
+                "values": per_run.tolist(),
+                "mean": mean,
+                "std": float(np.std(per_run, ddof=1)) if len(per_run) > 1 else None,
+                "min": float(np.nanmin(per_run)),
+                "max": float(np.nanmax(per_run)),
+                "ci95": [mlo, mhi],
+                "iqm": iq,
+                "iqm_ci95": [ilo, ihi],
+            }
+            if s.shape[1] > 1:
+                dirs = group[0]["values"].get(metric + "_directions")
+                m["per_task"] = {
+                    str(d): {"mean": float(np.nanmean(s[:, j])), "values": s[:, j].tolist()}
+                    for j, d in enumerate(dirs if dirs is not None else range(s.shape[1]))
+                }
+            if lab != baseline:
+                b = scores(groups[baseline], metric)
+                if b is not None and b.shape[1] == s.shape[1]:
+                    d, dlo, dhi = difference_ci(s, b, reps, seed=seed)
+                    m["diff_vs_baseline"] = {"mean": d, "ci95": [dlo, dhi]}
+            entry["metrics"][metric] = m
+        out_groups[lab] = entry
+    return jsonable(
+        {
+            "baseline": baseline,
+            "labels": order,
+            "reps": reps,
+            "test_sets": [list(t) for t in sorted(test_sets, key=str)],
+            "same_test_set": len(test_sets) == 1,
+            "groups": out_groups,
+        }
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# outputs
+# --------------------------------------------------------------------------------------------
+def _fmt(m: Mapping[str, Any] | None, pct: bool = False, digits: int = 3) -> str:
+    if not m or m.get("mean") is None:
+        return "–"
+    scale, unit = (100.0, " %") if pct else (1.0, "")
+    d = 1 if pct else digits
+    text = f"{scale * m['mean']:.{d}f}"
+    if m.get("std") is not None:
+        text += f" ± {scale * m['std']:.{d}f}"
+    lo, hi = m.get("ci95") or (None, None)
+    if lo is not None and hi is not None and m.get("std") is not None:
+        text += f" [{scale * lo:.{d}f}, {scale * hi:.{d}f}]"
+    return text + unit
+
+
+def _group_name(lab: str, g: Mapping[str, Any]) -> str:
+    numeric = _label_key(lab)[0] == 0
+    return (
+        f"n = {lab} ({g['n_runs']} seed{'s' if g['n_runs'] != 1 else ''})"
+        if numeric
+        else (f"{lab} ({g['n_runs']} run{'s' if g['n_runs'] != 1 else ''})")
+    )
+
+
+def render_comparison(cmp: Mapping[str, Any]) -> str:
+    """``comparison.md``: Table 6 / Table 7 layouts (mean ± std [95 % CI]) and differences."""
+    groups = cmp["groups"]
+    out = ["# Comparison across runs", ""]
+    out.append(
+        "Cells: mean over seeds ± std [95 % bootstrap CI of the mean]. Each seed's value "
+        "is its evaluation's mean over trials."
+    )
+    if not cmp.get("same_test_set"):
+        out.append(
+            f"\n**Warning:** the runs used different test sets (seed, trials): {cmp['test_sets']}."
+        )
+    out += ["", "## Path following (Table 6 layout)", ""]
+    header = [
+        "controller",
+        "straight dev. (m)",
+        "straight speed (m/s)",
+        "S dev. (m)",
+        "S speed (m/s)",
+        "OPE completion",
+    ]
+    rows = []
+    for lab, g in groups.items():
+        m = g["metrics"]
+        rows.append(
+            [
+                _group_name(lab, g),
+                _fmt(m.get("straight_deviation")),
+                _fmt(m.get("straight_speed")),
+                _fmt(m.get("s_deviation")),
+                _fmt(m.get("s_speed")),
+                _fmt(m.get("obstacle_completion"), pct=True),
+            ]
+        )
+    for n, p in PAPER_TABLE6.items():
+        rows.append(
+            [
+                f"paper DTE, n = {n}",
+                f"{p['straight_dev']:.3f}",
+                f"{p['straight_speed']:.3f}",
+                f"{p['s_dev']:.3f}",
+                f"{p['s_speed']:.3f}",
+                "–",
+            ]
+        )
+    out += [markdown_table(header, rows), ""]
+
+    md_groups = {lab: g for lab, g in groups.items() if "multidir_completion" in g["metrics"]}
+    if md_groups:
+        first = next(iter(md_groups.values()))["metrics"]["multidir_completion"]
+        dirs = list((first.get("per_task") or {}).keys())
+        out += ["## Multi-directional completion (Table 7 layout)", ""]
+        out.append(
+            "Per direction: mean over seeds. Average: mean ± std [95 % CI]; IQM over all "
+            "seed × direction scores [stratified bootstrap 95 % CI]."
+        )
+        out.append("")
+        header = ["controller"] + [f"{d}°" for d in dirs] + ["average", "IQM"]
+        rows = []
+        for lab, g in md_groups.items():
+            m = g["metrics"]["multidir_completion"]
+            per = m.get("per_task") or {}
+            iq, (lo, hi) = m["iqm"], m["iqm_ci95"]
+            rows.append(
+                [_group_name(lab, g)]
+                + [f"{100 * per[d]['mean']:.1f} %" if d in per else "–" for d in dirs]
+                + [_fmt(m, pct=True), f"{100 * iq:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"]
+            )
+        if [float(d) for d in dirs] == list(PAPER_DIRECTIONS_DEG):
+            for n, p in PAPER_TABLE7.items():
+                rows.append(
+                    [f"paper DTE, n = {n}"]
+                    + [f"{100 * v:.1f} %" for v in p["per_direction"]]
+                    + [f"{100 * p['average']:.2f} %", "–"]
+                )
+        out += [markdown_table(header, rows), ""]
+
+    base = cmp["baseline"]
+    diffs = []
+    for lab, g in groups.items():
+        if lab == base:
+            continue
+        row = [_group_name(lab, g)]
+        for metric in METRICS:
+            d = g["metrics"].get(metric, {}).get("diff_vs_baseline")
+            if d is None:
+                row.append("–")
+                continue
+            pct = metric.endswith("completion")
+            s = 100.0 if pct else 1.0
+            dd = 1 if pct else 3
+            sig = "" if d["ci95"][0] <= 0 <= d["ci95"][1] else " *"
+            row.append(
+                f"{s * d['mean']:+.{dd}f} [{s * d['ci95'][0]:+.{dd}f}, "
+                f"{s * d['ci95'][1]:+.{dd}f}]{sig}"
+            )
+        diffs.append(row)
+    if diffs:
+        out += [f"## Difference to {_group_name(base, groups[base])}", ""]
+        out.append(
+            "Mean difference [95 % bootstrap CI]; * = the CI excludes 0. Completion in "
+            "percentage points."
+        )
+        out.append("")
+        out += [markdown_table(["controller"] + [METRICS[m][1] for m in METRICS], diffs), ""]
+    out += ["## Runs", ""]
+    for lab, g in groups.items():
+        out.append(
+            f"- {_group_name(lab, g)}: "
+            + ", ".join(
+                f"`{d}` (train seed {s})" for d, s in zip(g["dirs"], g["train_seeds"], strict=True)
+            )
+        )
+    out += ["", "![metric vs n](metric_vs_n.png)", ""]
+    return "\n".join(out)
+
+
+def write_comparison_csv(path: str | Path, cmp: Mapping[str, Any]) -> Path:
+    """One row per (label, metric): n_runs, mean, std, CI, IQM, IQM CI, per-seed values."""
+    path = Path(path)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(
+            [
+                "label",
+                "metric",
+                "n_runs",
+                "mean",
+                "std",
+                "ci95_low",
+                "ci95_high",
+                "iqm",
+                "iqm_ci95_low",
+                "iqm_ci95_high",
+                "values",
+            ]
+        )
+        for lab, g in cmp["groups"].items():
+            for metric, m in g["metrics"].items():
+                w.writerow(
+                    [
+                        lab,
+                        metric,
+                        g["n_runs"],
+                        m["mean"],
+                        m["std"],
+                        *m["ci95"],
+                        m["iqm"],
+                        *m["iqm_ci95"],
+                        " ".join(f"{v:.6g}" for v in m["values"]),
+                    ]
+                )
+    return path
+
+
+def plot_metric_vs_n(cmp: Mapping[str, Any], path: str | Path) -> Path:
+    """Per metric: each seed (dots), group mean with its 95 % CI (bars), paper values (dashed)."""
+    from matplotlib.figure import Figure
+
+    groups = cmp["groups"]
+    labels = list(groups)
+    numeric = all(_label_key(lab)[0] == 0 for lab in labels)
+    xs = {lab: (float(lab) if numeric else i) for i, lab in enumerate(labels)}
+    metrics = [m for m in METRICS if any(m in g["metrics"] for g in groups.values())]
+    cols = 3
+    rows = max(1, math.ceil(len(metrics) / cols))
+    fig = Figure(figsize=(4.5 * cols, 3.4 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False)
+    for ax, metric in zip(axes.flat, metrics, strict=False):
+        _, title, unit = METRICS[metric]
+        pct = metric.endswith("completion")
+        s = 100.0 if pct else 1.0
+        for lab in labels:
+            m = groups[lab]["metrics"].get(metric)
+            if not m:
+                continue
+            x = xs[lab]
+            vals = np.asarray(m["values"], dtype=float)
+            jitter = np.linspace(-0.08, 0.08, len(vals)) if len(vals) > 1 else np.zeros(1)
+            ax.plot(x + jitter, s * vals, "o", color="0.6", ms=3)
+            lo, hi = m["ci95"]
+            ax.errorbar(
+                [x],
+                [s * m["mean"]],
+                yerr=[[s * (m["mean"] - lo)], [s * (hi - m["mean"])]],
+                fmt="s",
+                color="tab:blue",
+                capsize=4,
+                ms=5,
+            )
+        if numeric:
+            if metric in PAPER_KEY:
+                pn = sorted(PAPER_TABLE6)
+                ax.plot(
+                    pn,
+                    [PAPER_TABLE6[n][PAPER_KEY[metric]] for n in pn],
+                    "k--",
+                    lw=0.8,
+                    label="paper",
+                )
+            elif metric == "multidir_completion":
+                pn = sorted(PAPER_TABLE7)
+                ax.plot(
+                    pn, [100 * PAPER_TABLE7[n]["average"] for n in pn], "k--", lw=0.8, label="paper"
+                )
+        ax.set_title(title + (f" ({unit})" if unit else " (%)" if pct else ""), fontsize=10)
+        ax.set_xlabel("n (multi-step)" if numeric else "run group")
+        if not numeric:
+            ax.set_xticks(list(xs.values()), labels)
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    for ax in list(axes.flat)[len(metrics) :]:
+        ax.axis("off")
+    fig.suptitle("Metric vs n: seeds (dots), mean with 95 % bootstrap CI (squares)")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point; returns the exit status (2 on bad input)."""
+    parser = argparse.ArgumentParser(
+        prog="python -m deepsea_rl.compare", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument("dirs", nargs="+", help="evaluate.py output directories")
+    parser.add_argument("--out", required=True, help="output directory")
+    parser.add_argument(
+        "--labels", default=None, help="comma list of labels (n values), one per directory"
+    )
+    parser.add_argument("--baseline", default=None, help="label to difference against")
+    parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
+    parser.add_argument("--seed", type=int, default=0, help="bootstrap RNG seed")
+    args = parser.parse_args(argv)
+    labels = args.labels.split(",") if args.labels is not None else None
+    try:
+        cmp = compare_runs(args.dirs, labels, args.baseline, args.reps, args.seed)
+    except CompareError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "comparison.json", cmp)
+    write_comparison_csv(out / "comparison.csv", cmp)
+    plot_metric_vs_n(cmp, out / "metric_vs_n.png")
+    text = render_comparison(cmp)
+    (out / "comparison.md").write_text(text)
+    print(text)
+    print(f"outputs: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,36 @@
+"""Train TD3 + Dynamic Multi-Step Update on the deep-sea mining env (Hydra app).
+
+    python train.py env=dte algo.nstep=5                     # one run -> outputs/<date>/<time>/
+    python train.py -m env=roe,ope,dte algo.nstep=1,2,3,4,5,6 seed=1,2,3   # sequential sweep
+    python train.py -m hydra/launcher=joblib hydra.launcher.n_jobs=2 algo.nstep=1,5
+    python train.py resume=outputs/2025-01-01/12-00-00       # continue a run (same overrides)
+
+Config: conf/config.yaml (groups env, robot, soil, noise, reward, algo, logger). See
+deepsea_rl/training.py for what a run writes.
+"""
+
+import sys
+
+import hydra
+from omegaconf import DictConfig
+
+from deepsea_rl.checkpoint import CheckpointError
+from deepsea_rl.training import train
+
+
+@hydra.main(version_base="1.3", config_path="conf", config_name="config")
+def main(cfg: DictConfig) -> dict:
+    """Hydra entry point: one training run in Hydra's output directory."""
+    try:
+        summary = train(cfg)
+    except (CheckpointError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
+    if summary["interrupted"]:
+        print(f"interrupted by {summary['stop_reason']}; checkpoint: {summary['checkpoint']}")
+        raise SystemExit(128 + int(summary["signal"]))
+    return summary
+
+
+if __name__ == "__main__":
+    main()
