@@ -9,13 +9,18 @@ Config: conf/config.yaml (groups env, robot, soil, noise, reward, algo, logger).
 deepsea_rl/training.py for what a run writes.
 """
 
+import os
 import sys
 
-import hydra
-from omegaconf import DictConfig
+# Idle OpenMP threads sleep instead of spinning: on a shared CPU spinning threads can slow every
+# process down many times (must be set before torch loads OpenMP).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from deepsea_rl.checkpoint import CheckpointError
-from deepsea_rl.training import train
+import hydra  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
+
+from deepsea_rl.checkpoint import CheckpointError  # noqa: E402
+from deepsea_rl.training import train  # noqa: E402
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")

@@ -3,8 +3,8 @@
 Procedure (documented in ``docs/classical_baseline.md``):
 
 * Stage A (heading PD law): grid over ``heading_kp`` x ``heading_kd`` on obstacle-free ``free``
-  layouts (``sample_layouts("free", n, Generator(seed=1000))``), score
-  ``mean_speed / 0.84 - 0.5 * mean cross-track error (m)`` from the start-target line.
+  layouts (``sample_layouts("free", n, Generator(seed=1000))``), score = mean efficiency
+  ``straight distance / (episode time * 0.84 m/s)`` minus 2 x the failure rate.
 * Stage B (avoidance): random search over the obstacle-model / dynamic-window gains on OPE
   layouts (seed 1001), score ``success - 2 * collision + 0.2 * mean_speed / 0.84``.
 * Validation: the best few stage-B configs on fresh DTE (seed 1002) and OPE (seed 1003) layouts.
@@ -36,10 +36,11 @@ from deepsea_rl.baselines.classical import (
     make_classical_policy,
     run_until_done,
     save_failures,
+    shortest_path_lengths,
 )
-from deepsea_rl.config import EnvConfig, RobotParams
+from deepsea_rl.config import EnvConfig
 from deepsea_rl.env import MiningEnv
-from deepsea_rl.scenarios import Layout, sample_layouts
+from deepsea_rl.scenarios import sample_layouts
 
 TUNING_SEEDS = {"pd": 1000, "search": 1001, "val_dte": 1002, "val_ope": 1003}
 V_MAX = 0.84  # m/s, steady full-command speed (SPEC §1.4)
@@ -59,6 +60,8 @@ def evaluate(gains: dict, scenario: str, n: int, seed: int, name: str = "classic
         :, None
     ]
     xtrack = torch.nanmean(cross, dim=1)
+    straight = seg.norm(dim=-1)
+    efficiency = straight / (res["steps"].float() * env.config.robot.control_dt * V_MAX)
     return {
         "scenario": scenario,
         "seed": seed,
@@ -68,6 +71,7 @@ def evaluate(gains: dict, scenario: str, n: int, seed: int, name: str = "classic
         "timeout": res["timeout"].float().mean().item(),
         "mean_speed": res["mean_speed"].mean().item(),
         "cross_track": xtrack.mean().item(),
+        "efficiency": torch.where(res["goal"], efficiency, 0.0).mean().item(),
         "seconds": time.time() - t0,
         "_result": res,
         "_layout": layout,
@@ -81,10 +85,10 @@ def _public(r: dict) -> dict:
 def stage_pd(n: int, base: dict) -> dict:
     """Grid over the heading PD gains on obstacle-free layouts."""
     best, best_score = None, -math.inf
-    for kp, kd in itertools.product((1.5, 2.5, 4.0, 6.0), (0.0, 4.0, 8.0, 16.0)):
+    for kp, kd in itertools.product((3.0, 4.5, 6.0, 8.0), (0.0, 4.0)):
         gains = {**base, "heading_kp": kp, "heading_kd": kd}
         r = evaluate(gains, "free", n, TUNING_SEEDS["pd"])
-        score = r["mean_speed"] / V_MAX - 0.5 * r["cross_track"] - 2.0 * (1.0 - r["success"])
+        score = r["efficiency"] - 2.0 * (1.0 - r["success"])
         print(f"PD kp={kp} kd={kd}: score {score:.4f} {_public(r)}", flush=True)
         if score > best_score:
             best, best_score = gains, score
@@ -97,6 +101,15 @@ SEARCH_SPACE = {
     "clearance_weight": (1.0, 2.0, 4.0, 8.0),
     "horizon_s": (6.0, 8.0, 10.0, 12.0),
     "turn_weight": (0.5, 1.0, 2.0),
+    "hysteresis_weight": (0.0, 1.5, 3.0, 5.0),
+    "side_bias": (0.0, 1.0, 2.0),
+}
+
+
+REFINE_SPACE = {
+    "safety_margin": (3.0, 4.0, 5.0, 6.0),
+    "horizon_s": (10.0, 12.0, 16.0),
+    "clearance_weight": (1.0, 2.0, 4.0),
 }
 
 
@@ -119,53 +132,31 @@ def stage_search(n: int, base: dict, trials: int, rng: random.Random) -> list[tu
     return scored
 
 
+def stage_refine(n: int, base: dict) -> list[tuple[float, dict]]:
+    """One-at-a-time coordinate search around ``base`` (REFINE_SPACE, incl. values beyond the
+    random-search grid) on the same OPE layouts; keeps a change only if the score improves."""
+    best = dict(base)
+    best_score = _search_score(evaluate(best, "ope", n, TUNING_SEEDS["search"]))
+    print(f"refine start {best_score:.4f}", flush=True)
+    tried = [(best_score, dict(best))]
+    for key, values in REFINE_SPACE.items():
+        for value in values:
+            if value == best[key]:
+                continue
+            gains = {**best, key: value}
+            r = evaluate(gains, "ope", n, TUNING_SEEDS["search"])
+            score = _search_score(r)
+            print(f"refine {key}={value}: score {score:.4f} {_public(r)}", flush=True)
+            tried.append((score, gains))
+            if score > best_score:
+                best, best_score = gains, score
+    tried.sort(key=lambda t: -t[0])
+    return tried
+
+
 # --------------------------------------------------------------------------------------------
 # failure analysis: is a layout solvable at all?
 # --------------------------------------------------------------------------------------------
-def shortest_path_lengths(
-    layout: Layout, robot: RobotParams | None = None, resolution: float = 1.0, extent: float = 130
-) -> torch.Tensor:
-    """Grid geodesic length (m) start -> goal for a disc robot of radius R_eff; inf if cut off.
-
-    Free cells are those whose centre is more than R_eff from every obstacle surface (the env's
-    collision rule); distances propagate with 8-neighbour steps (error below ~8 %).
-    """
-    robot = robot or RobotParams()
-    n = layout.batch_size[0]
-    ticks = torch.arange(-extent, extent + 1e-6, resolution)
-    gx, gy = torch.meshgrid(ticks, ticks, indexing="xy")
-    pts = torch.stack((gx, gy), dim=-1).view(1, -1, 1, 2)
-    obs = layout.obstacles.cpu().view(n, 1, -1, 3)
-    surf = (pts - obs[..., :2]).norm(dim=-1) - obs[..., 2]
-    surf = torch.where(layout.obstacle_mask.cpu().view(n, 1, -1), surf, math.inf)
-    free = (surf.min(dim=-1).values > robot.effective_radius).view(n, *gx.shape)
-    size = ticks.numel()
-
-    def cell(p: torch.Tensor) -> torch.Tensor:
-        return ((p + extent) / resolution).round().long().clamp(0, size - 1)
-
-    dist = torch.full((n, size, size), math.inf)
-    s = cell(layout.start[:, :2].cpu())
-    rows = torch.arange(n)
-    dist[rows, s[:, 1], s[:, 0]] = 0.0
-    steps = [(dy, dx, resolution * math.hypot(dx, dy)) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
-    steps = [t for t in steps if t[2] > 0]
-    pad = torch.full((n, size + 2, size + 2), math.inf)
-    for _ in range(4 * size):
-        pad[:, 1:-1, 1:-1] = dist
-        new = dist
-        for dy, dx, w in steps:
-            shifted = pad[:, 1 + dy : 1 + dy + size, 1 + dx : 1 + dx + size] + w
-            new = torch.minimum(new, shifted)
-        new = torch.where(free, new, math.inf)
-        new[rows, s[:, 1], s[:, 0]] = 0.0
-        if torch.equal(new, dist):
-            break
-        dist = new
-    g = cell(layout.goal.cpu())
-    return dist[rows, g[:, 1], g[:, 0]]
-
-
 def analyse_failures(r: dict, out_dir: Path | None) -> dict:
     """Classify failures: unsolvable (cut off / path longer than the budget) vs controller."""
     res, layout = r["_result"], r["_layout"]
@@ -212,7 +203,7 @@ def analyse_failures(r: dict, out_dir: Path | None) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--stage", choices=("pd", "search", "validate", "all"), default="all")
+    p.add_argument("--stage", choices=("pd", "search", "refine", "validate", "all"), default="all")
     p.add_argument("--n", type=int, default=256, help="layouts per evaluation")
     p.add_argument("--trials", type=int, default=12, help="random-search trials (stage B)")
     p.add_argument("--threads", type=int, default=1)
@@ -232,6 +223,10 @@ def main() -> None:
     if args.stage in ("search", "all"):
         top = stage_search(args.n, base, args.trials, random.Random(args.rng))[:3]
         summary["search_top"] = top
+    if args.stage in ("refine", "all"):
+        refined = stage_refine(args.n, top[0][1])
+        summary["refine_top"] = refined[:3]
+        top = [refined[0]] + [t for t in top if t[1] != refined[0][1]][:1]
     if args.stage in ("validate", "all"):
         val = []
         for _, gains in top:

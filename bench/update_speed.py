@@ -222,11 +222,15 @@ def main() -> None:
     )
     med = {k: statistics.median(v) for k, v in times.items()}
     for name, v in times.items():
-        print(f"  {name:12s} min {min(v):7.2f} ms  median {med[name]:7.2f} ms  "
-              f"-> {1e3 / med[name]:6.0f} updates/s")
-    print(f"  ratio ours / plain (median): {med['ours'] / med['plain']:.2f}; "
-          f"ours+sample / plain: {med['ours+sample'] / med['plain']:.2f}; "
-          f"(min): {min(times['ours']) / min(times['plain']):.2f}")
+        print(
+            f"  {name:12s} min {min(v):7.2f} ms  median {med[name]:7.2f} ms  "
+            f"-> {1e3 / med[name]:6.0f} updates/s"
+        )
+    print(
+        f"  ratio ours / plain (median): {med['ours'] / med['plain']:.2f}; "
+        f"ours+sample / plain: {med['ours+sample'] / med['plain']:.2f}; "
+        f"(min): {min(times['ours']) / min(times['plain']):.2f}"
+    )
 
     if args.skip_collect:
         return

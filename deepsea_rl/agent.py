@@ -30,6 +30,7 @@ from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 
 __all__ = [
     "ExponentialGaussianModule",
+    "FirstCriticTD3Loss",
     "exploration_sigma",
     "make_action_spec",
     "make_actor",
@@ -186,6 +187,26 @@ def make_exploration_policy(
     return TensorDictSequential(actor, noise)
 
 
+class FirstCriticTD3Loss(TD3Loss):
+    """TorchRL's ``TD3Loss`` whose actor loss evaluates only the first critic.
+
+    Fujimoto et al.'s actor loss is ``-Q_1(s, π(s))``; TorchRL computes both critics and keeps
+    the first, so this saves one critic forward/backward per actor step (same value, same
+    gradients).
+    """
+
+    def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        td = tensordict.select(*self.actor_network.in_keys, strict=False)
+        with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
+            td = self.actor_network(td)
+        td = td.select(*self.qvalue_network.in_keys, strict=False)
+        first = self._cached_detach_qvalue_network_params[0]
+        with first.to_module(self.qvalue_network, preserve_module_state=False):
+            q = self.qvalue_network(td).get(self.tensor_keys.state_action_value).squeeze(-1)
+        loss = self._reduce_loss(-q, tensordict=tensordict, weights=None)
+        return loss, {"state_action_value_actor": q.detach()}
+
+
 def make_td3_loss(
     actor: TensorDictModule,
     qvalue: TensorDictModule | Sequence[TensorDictModule],
@@ -203,12 +224,13 @@ def make_td3_loss(
     ``qvalue`` is either two critics (see :func:`make_critics`, their params get stacked) or a
     single critic (TorchRL then resamples the second copy). The TD(0) target is
     ``r + γ^k · (1 − terminal) · min_i Q'_i(s', clip(π'(s') + clip(ε, ±c), low, high))`` with
-    ``k = batch["steps_to_next_obs"]`` (1 when absent). ``deactivate_vmap=True`` runs the twin
+    ``k = batch["steps_to_next_obs"]`` (1 when absent); the actor loss is ``-Q_1(s, π(s))``
+    (:class:`FirstCriticTD3Loss`). ``deactivate_vmap=True`` runs the twin
     critics in a Python loop instead of ``torch.vmap`` (same maths).
     """
     if not 0.0 < gamma <= 1.0:
         raise ValueError(f"gamma must be in (0, 1], got {gamma}")
-    loss = TD3Loss(
+    loss = FirstCriticTD3Loss(
         actor_network=actor,
         qvalue_network=list(qvalue) if isinstance(qvalue, Sequence) else qvalue,
         bounds=(action_low, action_high),

@@ -215,8 +215,10 @@ def check_config_compatible(
         sub_b = {k: v for k, v in b.items() if k == key or k.startswith(key + ".")}
         for k in sorted(set(sub_a) | set(sub_b)):
             if sub_a.get(k, "<missing>") != sub_b.get(k, "<missing>"):
-                diffs.append(f"{k}: checkpoint {sub_a.get(k, '<missing>')!r} != config "
-                             f"{sub_b.get(k, '<missing>')!r}")
+                diffs.append(
+                    f"{k}: checkpoint {sub_a.get(k, '<missing>')!r} != config "
+                    f"{sub_b.get(k, '<missing>')!r}"
+                )
     if diffs:
         raise CheckpointError(
             f"checkpoint {str(path)!r} does not match this run's config ("

@@ -122,35 +122,42 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
         _is_int(n) and n >= 1,
         f"algo.nstep must be an integer >= 1 (1 = plain TD3; the paper uses 1..6), got {n!r}",
     )
-    need(_is_num(a["gamma"]) and 0 < a["gamma"] <= 1, f"algo.gamma must be in (0, 1], got "
-         f"{a['gamma']!r}")
+    need(
+        _is_num(a["gamma"]) and 0 < a["gamma"] <= 1,
+        f"algo.gamma must be in (0, 1], got {a['gamma']!r}",
+    )
     for key in ("batch_size", "buffer_size", "num_envs", "steps_per_batch", "policy_delay"):
-        need(_is_int(a[key]) and a[key] >= 1, f"algo.{key} must be an integer >= 1, got "
-             f"{a[key]!r}")
+        need(_is_int(a[key]) and a[key] >= 1, f"algo.{key} must be an integer >= 1, got {a[key]!r}")
     need(
         a["batch_size"] <= a["buffer_size"],
         f"algo.batch_size={a['batch_size']} exceeds algo.buffer_size={a['buffer_size']}; a batch "
         "cannot be larger than the replay buffer",
     )
-    need(_is_int(a["warmup_frames"]) and a["warmup_frames"] >= 0,
-         f"algo.warmup_frames must be an integer >= 0, got {a['warmup_frames']!r}")
-    need(_is_num(a["updates_per_frame"]) and a["updates_per_frame"] >= 0,
-         f"algo.updates_per_frame must be a number >= 0, got {a['updates_per_frame']!r}")
+    need(
+        _is_int(a["warmup_frames"]) and a["warmup_frames"] >= 0,
+        f"algo.warmup_frames must be an integer >= 0, got {a['warmup_frames']!r}",
+    )
+    need(
+        _is_num(a["updates_per_frame"]) and a["updates_per_frame"] >= 0,
+        f"algo.updates_per_frame must be a number >= 0, got {a['updates_per_frame']!r}",
+    )
     need(_is_num(a["tau"]) and 0 < a["tau"] <= 1, f"algo.tau must be in (0, 1], got {a['tau']!r}")
     for key in ("actor_lr", "critic_lr", "policy_noise", "noise_clip", "exploration_sigma"):
-        need(_is_num(a[key]) and a[key] >= 0, f"algo.{key} must be a number >= 0, got "
-             f"{a[key]!r}")
+        need(_is_num(a[key]) and a[key] >= 0, f"algo.{key} must be a number >= 0, got {a[key]!r}")
     for key in ("actor_hidden", "critic_hidden"):
         h = a[key]
         need(
             isinstance(h, (list, tuple)) and all(_is_int(x) and x >= 1 for x in h),
             f"algo.{key} must be a list of positive integers (layer widths), got {h!r}",
         )
-    need(a["matmul_precision"] in PRECISIONS,
-         f"algo.matmul_precision must be one of {PRECISIONS}, got {a['matmul_precision']!r}")
+    need(
+        a["matmul_precision"] in PRECISIONS,
+        f"algo.matmul_precision must be one of {PRECISIONS}, got {a['matmul_precision']!r}",
+    )
     dev = str(a["device"])
-    need(dev == "cpu" or dev.startswith("cuda"), f"algo.device must be cpu or cuda[:i], got "
-         f"{dev!r}")
+    need(
+        dev == "cpu" or dev.startswith("cuda"), f"algo.device must be cpu or cuda[:i], got {dev!r}"
+    )
     if dev.startswith("cuda"):
         need(torch.cuda.is_available(), f"algo.device={dev} but CUDA is not available")
     env_n = cfg["env"].get("num_envs") if "env" in cfg else None
@@ -160,16 +167,22 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
         "training envs with algo.num_envs",
     )
     ep, fr, mins = t.get("episodes"), t.get("frames"), t.get("max_minutes")
-    need(ep is None or (_is_int(ep) and ep >= 1), f"train.episodes must be null or >= 1, got "
-         f"{ep!r}")
-    need(fr is None or (_is_int(fr) and fr >= 1), f"train.frames must be null or >= 1, got "
-         f"{fr!r}")
-    need(mins is None or (_is_num(mins) and mins > 0),
-         f"train.max_minutes must be null or > 0, got {mins!r}")
-    need(ep is not None or fr is not None or mins is not None,
-         "set a training length: train.episodes, train.frames or train.max_minutes")
-    need(_is_int(t["log_every_frames"]) and t["log_every_frames"] >= 1,
-         f"train.log_every_frames must be an integer >= 1, got {t['log_every_frames']!r}")
+    need(
+        ep is None or (_is_int(ep) and ep >= 1), f"train.episodes must be null or >= 1, got {ep!r}"
+    )
+    need(fr is None or (_is_int(fr) and fr >= 1), f"train.frames must be null or >= 1, got {fr!r}")
+    need(
+        mins is None or (_is_num(mins) and mins > 0),
+        f"train.max_minutes must be null or > 0, got {mins!r}",
+    )
+    need(
+        ep is not None or fr is not None or mins is not None,
+        "set a training length: train.episodes, train.frames or train.max_minutes",
+    )
+    need(
+        _is_int(t["log_every_frames"]) and t["log_every_frames"] >= 1,
+        f"train.log_every_frames must be an integer >= 1, got {t['log_every_frames']!r}",
+    )
     need(_is_int(cfg["seed"]), f"seed must be an integer, got {cfg['seed']!r}")
 
 

@@ -10,6 +10,10 @@ os.environ["HYDRA_FULL_ERROR"] = "1"
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
+# One intra-op thread: on these shared 2-core machines a second OpenMP thread that has to wait
+# for a busy core makes small torch ops 10-1000x slower (measured in bench/env_throughput.py).
+torch.set_num_threads(1)
+
 try:  # torch's first calls are slow on shared CPUs: no per-example deadline
     from hypothesis import settings
 

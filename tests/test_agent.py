@@ -113,6 +113,28 @@ def test_critic_loss_leaves_actor_untouched():
     assert _no_grad(loss.target_qvalue_network_params)
 
 
+def test_actor_loss_matches_torchrl_td3loss():
+    """Our first-critic actor loss equals TorchRL's TD3Loss actor loss, value and gradients."""
+    from torchrl.objectives import TD3Loss
+
+    _, loss, *_ = _agent()
+    ref = TD3Loss(
+        actor_network=loss.actor_network,
+        qvalue_network=loss.qvalue_network,
+        bounds=(-1.0, 1.0),
+        num_qvalue_nets=2,
+        loss_function="l2",
+    )
+    ref.load_state_dict(loss.state_dict(), strict=False)
+    ours, _ = loss.actor_loss(_batch())
+    theirs, _ = ref.actor_loss(_batch())
+    torch.testing.assert_close(ours, theirs)
+    g_ours = torch.autograd.grad(ours, list(_params(loss.actor_network_params)))
+    g_ref = torch.autograd.grad(theirs, list(_params(ref.actor_network_params)))
+    for a, b in zip(g_ours, g_ref, strict=True):
+        torch.testing.assert_close(a, b)
+
+
 def test_target_params_never_get_grads():
     """Target params do not require grad and stay grad-free through update steps."""
     _, loss, updater, actor_opt, critic_opt = _agent()

@@ -128,7 +128,7 @@ def test_jacobian_matches_finite_differences():
 
 
 def test_random_actions_stay_finite_and_slip_bounded():
-    """512 episodes of random actions in [-1, 1]^4 (switching every step, 5 min): finite, |i| <= 1."""
+    """512 episodes of random actions in [-1, 1]^4 for 5 min: finite state and |slip| <= 1."""
     gen = torch.Generator().manual_seed(11)
     c = PhysicsConstants.from_params()
     n = 512

@@ -1,4 +1,4 @@
-"""Training pipeline: artefacts, resume, determinism, multirun, signals and bad input (tiny runs)."""
+"""Training pipeline: artefacts, resume, determinism, multirun, signals, bad input (tiny runs)."""
 
 from __future__ import annotations
 
@@ -45,9 +45,7 @@ def _cfg(*overrides: str):
 
 def _numbers(run_dir: Path) -> dict:
     """Logged scalars except wall-clock timings and rates."""
-    return {
-        k: v for k, v in read_scalars(run_dir).items() if not k.startswith(("time/", "perf/"))
-    }
+    return {k: v for k, v in read_scalars(run_dir).items() if not k.startswith(("time/", "perf/"))}
 
 
 @pytest.fixture(scope="module")
@@ -170,8 +168,10 @@ def test_bad_resume_checkpoints(base_run, tmp_path):
     with pytest.raises(CheckpointError, match=r"nowhere\.pt.*does not exist"):
         train(_cfg(f"resume={tmp_path / 'nowhere.pt'}"), run_dir=tmp_path / "b")
     data = load_checkpoint(run_dir / "checkpoints" / "final.pt")
-    actor_only = save_checkpoint({k: data[k] for k in ("format", "actor", "actor_spec", "config")},
-                                 tmp_path / "actor_only.pt")
+    actor_only = save_checkpoint(
+        {k: data[k] for k in ("format", "actor", "actor_spec", "config")},
+        tmp_path / "actor_only.pt",
+    )
     with pytest.raises(CheckpointError, match=r"actor_only\.pt.*only an actor"):
         train(_cfg(f"resume={actor_only}"), run_dir=tmp_path / "c")
     with pytest.raises(CheckpointError, match=r"algo\.critic_hidden.*\[8, 8\].*\[16, 16\]"):

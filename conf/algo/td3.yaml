@@ -25,7 +25,7 @@ warmup_frames: 10000  # uniform random actions in [-1, 1] and no updates for thi
 sample_chunk: 64  # updates whose batches are drawn from the buffer in one sample call
 # speed [R]
 device: cpu  # cpu | cuda | cuda:N
-num_threads: null  # torch.set_num_threads for the run (null = torch's default)
-matmul_precision: highest  # torch.set_float32_matmul_precision: highest | high | medium (bf16 on AMX CPUs)
+num_threads: 1  # torch.set_num_threads (1: best on a shared CPU; 2 may help on an idle 2-core box)
+matmul_precision: medium  # torch.set_float32_matmul_precision: medium = bf16 matmuls on AMX/bf16 CPUs, highest = fp32
 fused_adam: true  # single-kernel Adam
 compile: false  # torch.compile the TD3 update (true or a dict of torch.compile kwargs)

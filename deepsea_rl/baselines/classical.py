@@ -4,31 +4,37 @@ What a practitioner would fly instead of a DRL actor (see ``docs/classical_basel
 
 1. **Line-of-sight heading controller.** A PD law on the heading error ``e`` (rad, positive =
    turn left / counter-clockwise) and the measured yaw rate ``ω`` gives a side differential
-   ``s = clip(k_p e - k_d ω, ±s_max)``; the outer side runs at the cruise command, the inner
-   side at ``cruise - |s|`` (both tracks of a side get the same command, clipped at -1, i.e. a
-   stopped track: tracks never reverse).
+   ``s = clip(k_p g(D_RT) e - k_d ω, ±s_max)`` (``g``: a distance gain schedule against the
+   bearing noise near a target); the outer side runs at the cruise command, the inner side at
+   ``cruise - |s|`` (both tracks of a side get the same command, clipped at -1, i.e. a stopped
+   track: tracks never reverse).
 2. **Dynamic-window search over headings.** Each step, ``C`` candidate heading set-points
    ``θ_j = bearing(target) + δ_j`` are rolled forward for ``horizon_s`` seconds through the same
    PD law and a kinematic unicycle model of the robot (steady-state ``(v, ω)`` of every track
    command, read off the real :func:`deepsea_rl.dynamics.control_step` at construction,
    first-order lags ``tau_speed`` / ``tau_yaw``). Each rollout is scored by the cost-to-go from
-   its end point (the shortest path to the target around the inflated obstacle), a quadratic
-   penalty on the clearance shortfall below ``safety_margin``, a hard penalty on predicted
-   contact, and a small preference for ``δ = 0``. The best ``δ`` is then flown by the PD law.
+   its end point (shortest path to the target around the inflated obstacle discs, on a small
+   visibility graph), a quadratic penalty on the clearance shortfall below ``safety_margin``, a
+   hard penalty on predicted contact, a preference for ``δ = 0`` and a yaw-rate hysteresis
+   against left/right chattering. The best set-point is then flown by the PD law.
 
 The default :class:`ClassicalPolicy` (``name = "classical"``) is *fair*: it reads only the
 12-value noisy ``"observation"`` the DRL actor sees (D_RT, φ_RT, D_RO, φ_RO, V_L, V_R). The
 observation gives the nearest obstacle's surface point but not its radius, so the planner
 assumes a disc of radius ``assumed_radius`` tangent at that point (it contains any smaller real
-obstacle), shrunk where needed so that it stays ``target_margin`` m clear of the target (the
-generator keeps real obstacles >= 11.4 m clear, so the shrunk disc still contains the real one).
+obstacle), shrunk where needed so that it stays R_eff + safety_margin + target_slack clear of
+the target (the generator keeps real obstacles >= 11.4 m clear, so the shrunk disc still
+contains the real one). It is stateless unless ``memory_slots > 0`` (optional obstacle memory,
+reset per env on the observation's reset signature; off by default).
 
 :class:`PrivilegedClassicalPolicy` (``name = "classical_privileged"``, ``privileged = True``)
-runs the same planner on the true pose, target and *all* obstacles of the bound layout (exact
-radii): a diagnostic upper reference, never a fair comparison.
+runs the same planner on the true pose, target and *all* obstacles (exact radii): a diagnostic
+upper reference, never a fair comparison.
 
-Both are stateless :class:`tensordict.nn.TensorDictModuleBase` modules writing ``"action"`` in
-``[-1, 1]^4`` (order L1 L2 R1 R2), so env resets need no handling.
+Both are :class:`tensordict.nn.TensorDictModuleBase` modules writing ``"action"`` in
+``[-1, 1]^4`` (order L1 L2 R1 R2). Also here: :func:`run_until_done` (one episode per env),
+:func:`save_failures` / :func:`load_failures` and :func:`shortest_path_lengths` (is a layout
+solvable at all?). Run with one torch thread: the planner is many small tensor ops.
 """
 
 from __future__ import annotations
@@ -58,20 +64,17 @@ __all__ = [
     "run_until_done",
     "save_failures",
     "load_failures",
+    "shortest_path_lengths",
     "steady_state_table",
 ]
 
 POLICY_NAMES = ("classical", "classical_privileged")
+EVENTS = ("goal", "collision", "timeout")
 
 
 def _default_offsets() -> tuple[float, ...]:
-    pos = (5.0, 10.0, 20.0, 30.0, 45.0)
+    pos = (5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0, 75.0, 90.0, 110.0, 135.0)
     return (0.0, *pos, *(-p for p in pos))
-
-
-def _default_turns() -> tuple[float, ...]:
-    pos = (30.0, 60.0, 90.0, 120.0, 150.0, 180.0)
-    return (*pos, *(-p for p in pos))
 
 
 @dataclass(frozen=True)
@@ -79,8 +82,8 @@ class ClassicalGains:
     """Gains of the classical controller (defaults = the tuned values, ``conf/policy``)."""
 
     # PD heading law -> side differential (action units, 2 = one side stopped)
-    heading_kp: float = 4.0  # per rad of heading error
-    heading_kd: float = 8.0  # per rad/s of yaw rate
+    heading_kp: float = 3.0  # per rad of heading error
+    heading_kd: float = 0.0  # per rad/s of yaw rate
     gain_distance: float = 20.0  # m; k_p scales with D_RT / gain_distance below it (0 = off)
     min_gain_fraction: float = 0.25  # floor of that k_p scaling, in (0, 1]
     max_differential: float = 2.0  # |s| cap, in (0, 2]
@@ -89,22 +92,22 @@ class ClassicalGains:
     slow_gain: float = 0.0  # command reduction per rad of error beyond slow_angle_deg
     # obstacle model (fair version)
     avoid: bool = True  # False = pure line-of-sight path follower
-    assumed_radius: float = 10.0  # m, radius assumed for the observed (radius-less) obstacle
+    assumed_radius: float = 15.0  # m, radius assumed for the observed (radius-less) obstacle
     min_radius: float = 1.0  # m, floor of the shrunk assumed radius
     target_slack: float = 1.0  # m, assumed disc kept R_eff + safety_margin + slack off the target
     # dynamic-window search
-    safety_margin: float = 2.5  # m of surface clearance kept beyond R_eff in rollouts
-    horizon_s: float = 8.0  # s, rollout length
+    safety_margin: float = 4.0  # m of surface clearance kept beyond R_eff in rollouts
+    horizon_s: float = 10.0  # s, rollout length
     rollout_dt: float = 0.5  # s, rollout step
-    clearance_weight: float = 4.0  # cost per m^2 of clearance shortfall below safety_margin
+    clearance_weight: float = 2.0  # cost per m^2 of clearance shortfall below safety_margin
     contact_penalty: float = 1000.0  # cost of a predicted contact (+ 100 per m of depth)
     turn_weight: float = 1.0  # cost per rad of heading offset |δ|
-    hysteresis_weight: float = 0.0  # cost of a set-point against the current turn, per rad ...
+    hysteresis_weight: float = 3.0  # cost of a set-point against the current turn, per rad ...
     hysteresis_rate: float = 0.1  # ... and per this yaw rate (rad/s)
     graph_sides: int = 8  # visibility-graph nodes per (inflated) obstacle
     graph_iters: int = 16  # shortest-path relaxations on that graph
     offsets_deg: tuple[float, ...] = dataclasses.field(default_factory=_default_offsets)
-    turns_deg: tuple[float, ...] = dataclasses.field(default_factory=_default_turns)
+    side_bias: float = 0.0  # cost added to set-points right of the target bearing (tie-break)
     # kinematic model
     tau_speed: float = 0.4  # s, first-order lag of the forward speed
     tau_yaw: float = 1.0  # s, first-order lag of the yaw rate
@@ -137,6 +140,7 @@ class ClassicalGains:
             "contact_penalty",
             "turn_weight",
             "hysteresis_weight",
+            "side_bias",
         )
         bad: list[str] = []
         for name in positive + non_negative:
@@ -183,19 +187,13 @@ class ClassicalGains:
         except (TypeError, ValueError):
             offsets = ()
         if not offsets or not all(math.isfinite(v) and abs(v) <= 180.0 for v in offsets):
-            bad.append(f"offsets_deg={self.offsets_deg!r} (must be a non-empty list in [-180, 180])")
+            bad.append(
+                f"offsets_deg={self.offsets_deg!r} (must be a non-empty list in [-180, 180])"
+            )
         elif 0.0 not in offsets:
             bad.append(f"offsets_deg={self.offsets_deg!r} (must contain 0)")
         else:
             object.__setattr__(self, "offsets_deg", offsets)
-        try:
-            turns = tuple(float(v) for v in self.turns_deg)
-        except (TypeError, ValueError):
-            turns = (math.nan,)
-        if not all(math.isfinite(v) and abs(v) <= 180.0 for v in turns):
-            bad.append(f"turns_deg={self.turns_deg!r} (must be a list in [-180, 180])")
-        else:
-            object.__setattr__(self, "turns_deg", turns)
         if bad:
             raise ValueError("invalid classical policy gains: " + "; ".join(bad))
 
@@ -207,16 +205,13 @@ class ClassicalGains:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ValueError(
-                f"unknown classical policy gain(s) {unknown}; known: {sorted(known)}"
-            )
+            raise ValueError(f"unknown classical policy gain(s) {unknown}; known: {sorted(known)}")
         return cls(**dict(data))
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (offsets as a list), e.g. for logs and YAML."""
         out = dataclasses.asdict(self)
         out["offsets_deg"] = list(self.offsets_deg)
-        out["turns_deg"] = list(self.turns_deg)
         return out
 
 
@@ -381,8 +376,6 @@ class _PlannerCore(TensorDictModuleBase):
         self.register_buffer("w_table", w)
         offsets = torch.tensor([math.radians(d) for d in gains.offsets_deg])
         self.register_buffer("offsets", offsets)
-        turns = torch.tensor([math.radians(d) for d in gains.turns_deg])
-        self.register_buffer("turns", turns)
 
     # ---------------------------------------------------------------- control law
     def gain_scale(self, target_distance: torch.Tensor) -> torch.Tensor:
@@ -397,7 +390,10 @@ class _PlannerCore(TensorDictModuleBase):
         return (target_distance / g.gain_distance).clamp(g.min_gain_fraction, 1.0)
 
     def side_commands(
-        self, heading_error: torch.Tensor, yaw_rate: torch.Tensor, kp_scale: torch.Tensor | float = 1.0
+        self,
+        heading_error: torch.Tensor,
+        yaw_rate: torch.Tensor,
+        kp_scale: torch.Tensor | float = 1.0,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """PD law: heading error (rad, + = turn left) and yaw rate -> (left, right) commands."""
         g = self.gains
@@ -465,17 +461,10 @@ class _PlannerCore(TensorDictModuleBase):
                 kp_scale[rows],
             )
             return out
-        # candidate set-points (robot frame, NOT wrapped: the sign of a set-point is its turn
-        # direction): target bearing + offsets, and turns relative to the current heading
-        theta_b = torch.cat(
-            (
-                bearing.unsqueeze(1) + self.offsets,
-                self.turns.unsqueeze(0).expand(bsz, -1),
-            ),
-            dim=1,
-        )
+        # candidate heading set-points (robot frame): target bearing + offsets
+        theta_b = bearing.unsqueeze(1) + self.offsets
         c = theta_b.shape[1]
-        turn_cost = _wrap(theta_b - bearing.unsqueeze(1)).abs()
+        turn_cost = g.turn_weight * self.offsets.abs() + g.side_bias * (self.offsets < 0)
         theta = theta_b.reshape(-1)  # [B*C]
         rep = lambda t: t.repeat_interleave(c, dim=0)  # noqa: E731
         v, w, kps = rep(speed), rep(yaw_rate), rep(kp_scale)
@@ -490,7 +479,7 @@ class _PlannerCore(TensorDictModuleBase):
         av = math.exp(-dt / g.tau_speed)
         aw = math.exp(-dt / g.tau_yaw)
         for _ in range(max(1, int(round(g.horizon_s / dt)))):
-            left, right = self.side_commands(theta - psi, w, kps)
+            left, right = self.side_commands(_wrap(theta - psi), w, kps)
             vss, wss = self._steady(left, right)
             v = vss + (v - vss) * av
             w = wss + (w - wss) * aw
@@ -515,9 +504,10 @@ class _PlannerCore(TensorDictModuleBase):
             ctg
             + g.clearance_weight * short**2
             + torch.where(min_clear < 0, g.contact_penalty + 100.0 * contact, 0.0)
-        ).view(bsz, c) + g.turn_weight * turn_cost
+        ).view(bsz, c) + turn_cost
         if g.hysteresis_weight > 0:  # stateless hysteresis: the yaw rate remembers the turn
-            reverse = (-yaw_rate.unsqueeze(-1) * theta_b).clamp(min=0.0) / g.hysteresis_rate
+            error = _wrap(theta_b)
+            reverse = (-yaw_rate.unsqueeze(-1) * error).clamp(min=0.0) / g.hysteresis_rate
             cost = cost + g.hysteresis_weight * reverse
         best = cost.argmin(dim=-1)
         return theta_b.gather(1, best.unsqueeze(-1)).squeeze(-1)
@@ -533,7 +523,7 @@ class _PlannerCore(TensorDictModuleBase):
         """Action [B, 4] in [-1, 1] (L1 L2 R1 R2) from the robot-frame picture."""
         kp_scale = self.gain_scale(target.norm(dim=-1))
         setpoint = self.plan(target, obstacles, mask, speed, yaw_rate, kp_scale)
-        left, right = self.side_commands(setpoint, yaw_rate, kp_scale)
+        left, right = self.side_commands(_wrap(setpoint), yaw_rate, kp_scale)
         return torch.stack((left, left, right, right), dim=-1).clamp(-1.0, 1.0)
 
 
@@ -561,6 +551,12 @@ class ClassicalPolicy(_PlannerCore):
     def reset_memory(self) -> None:
         """Forget every remembered obstacle (all envs)."""
         self._memory = None
+
+    def bind(self, env) -> ClassicalPolicy:
+        """Called by the evaluation rollout after its reset: clears the obstacle memory only
+        (the env itself is never read)."""
+        self.reset_memory()
+        return self
 
     def observed_obstacle(self, d: dict[str, torch.Tensor], target: torch.Tensor):
         """Assumed disc (centre [B, 2], radius [B]) and surface point [B, 2] of the observation."""
@@ -667,12 +663,21 @@ class ClassicalPolicy(_PlannerCore):
 
 class PrivilegedClassicalPolicy(_PlannerCore):
     """Diagnostic variant on TRUE state: ``"pose"``, ``"target"``, ``"speed"``, ``"yaw_rate"``
-    and every obstacle (exact radius) of the bound layout. ``privileged = True``: not a fair
-    baseline. Bind the env (or a callable returning its current ``Layout``) before use."""
+    and every obstacle (exact radius): ``("layout", "obstacles")`` / ``("layout",
+    "obstacle_mask")`` when the tensordict carries them (the evaluation rollout does), else
+    ``env.layout`` of the env given to :meth:`bind`. ``privileged = True``: not a fair baseline.
+    """
 
     privileged = True
     name = "classical_privileged"
-    in_keys = ["pose", "target", "speed", "yaw_rate"]
+    in_keys = [
+        "pose",
+        "target",
+        "speed",
+        "yaw_rate",
+        ("layout", "obstacles"),
+        ("layout", "obstacle_mask"),
+    ]
     out_keys = ["action"]
 
     def __init__(self, gains: ClassicalGains, env_config: EnvConfig | None = None, env=None):
@@ -685,9 +690,16 @@ class PrivilegedClassicalPolicy(_PlannerCore):
         return self
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self._env is None:
-            raise RuntimeError("classical_privileged needs an env: call policy.bind(env) first")
-        layout = self._env.layout
+        if ("layout", "obstacles") in tensordict.keys(include_nested=True):
+            obstacles_w = tensordict.get(("layout", "obstacles"))
+            mask = tensordict.get(("layout", "obstacle_mask"))
+        elif self._env is not None:
+            obstacles_w, mask = self._env.layout.obstacles, self._env.layout.obstacle_mask
+        else:
+            raise RuntimeError(
+                "classical_privileged needs the obstacles: call policy.bind(env) first or pass "
+                "('layout', 'obstacles') in the tensordict"
+            )
         pose = tensordict.get("pose").float()
         tgt = tensordict.get("target").float()
         speed = tensordict.get("speed").float().reshape(-1)
@@ -701,9 +713,9 @@ class PrivilegedClassicalPolicy(_PlannerCore):
             sh = sin_h.view(-1, *([1] * (xy.dim() - 2)))
             return torch.stack((ch * dx + sh * dy, -sh * dx + ch * dy), dim=-1)
 
-        obs = layout.obstacles.to(pose)
+        obs = obstacles_w.to(pose)
         obstacles = torch.cat((to_robot(obs[..., :2]), obs[..., 2:3]), dim=-1)
-        mask = layout.obstacle_mask.to(pose.device)
+        mask = mask.to(device=pose.device, dtype=torch.bool)
         action = self.command(to_robot(tgt), obstacles, mask, speed, yaw_rate)
         tensordict.set("action", action)
         return tensordict
@@ -755,14 +767,18 @@ def make_classical_policy(
 def run_until_done(env, policy, max_steps: int | None = None) -> dict[str, torch.Tensor]:
     """Run one episode per env (from ``env.reset()``) until every env is done once.
 
-    Steps after an env's first ``done`` are ignored. Returns per-env tensors [num_envs]:
-    ``goal``, ``collision``, ``timeout`` (bool), ``steps`` (int), ``mean_abs_y`` (m, mean |y| of
-    the true position over the episode's steps), ``mean_speed`` (m/s), ``min_clearance``
-    (m, true obstacle surface distance minus R_eff, min over the episode), and ``xy``
-    [num_envs, T, 2] the true trajectory (NaN after the end).
+    ``policy.bind(env)`` is called after the reset when the policy has it. Steps after an env's
+    first ``done`` are ignored. Returns per-env tensors [num_envs]: ``goal``, ``collision``,
+    ``timeout`` (bool), ``steps`` (int), ``mean_abs_y`` (m, mean |y| of the true position over
+    the episode's steps), ``mean_speed`` (m/s), ``min_clearance`` (m, true obstacle surface
+    distance minus R_eff, min over the episode), and ``xy`` [num_envs, T, 2] the true trajectory
+    (NaN after the end).
     """
     n = env.batch_size[0]
     td = env.reset()
+    bind = getattr(policy, "bind", None)
+    if callable(bind):  # as the evaluation rollout does: after the reset, once
+        bind(env)
     done = torch.zeros(n, dtype=torch.bool, device=env.device)
     out = {k: torch.zeros(n, dtype=torch.bool, device=env.device) for k in EVENTS}
     steps = torch.zeros(n, dtype=torch.long, device=env.device)
@@ -797,9 +813,6 @@ def run_until_done(env, policy, max_steps: int | None = None) -> dict[str, torch
         "min_clearance": min_clear,
         "xy": torch.stack(xy, dim=1),
     }
-
-
-EVENTS = ("goal", "collision", "timeout")
 
 
 def save_failures(layout, failed_mask: torch.Tensor, path: str | Path, **extra) -> int:
@@ -841,3 +854,45 @@ def load_failures(path: str | Path):
     return layout, {k: v for k, v in data.items() if k not in _LAYOUT_FIELDS}
 
 
+def shortest_path_lengths(
+    layout, robot: RobotParams | None = None, resolution: float = 1.0, extent: float = 130
+) -> torch.Tensor:
+    """Grid geodesic length (m) start -> goal for a disc robot of radius R_eff; inf if cut off.
+
+    Free cells are those whose centre is more than R_eff from every obstacle surface (the env's
+    collision rule); distances propagate with 8-neighbour steps (error below ~8 %).
+    """
+    robot = robot or RobotParams()
+    n = layout.batch_size[0]
+    ticks = torch.arange(-extent, extent + 1e-6, resolution)
+    gx, gy = torch.meshgrid(ticks, ticks, indexing="xy")
+    pts = torch.stack((gx, gy), dim=-1).view(1, -1, 1, 2)
+    obs = layout.obstacles.cpu().view(n, 1, -1, 3)
+    surf = (pts - obs[..., :2]).norm(dim=-1) - obs[..., 2]
+    surf = torch.where(layout.obstacle_mask.cpu().view(n, 1, -1), surf, math.inf)
+    free = (surf.min(dim=-1).values > robot.effective_radius).view(n, *gx.shape)
+    size = ticks.numel()
+
+    def cell(p: torch.Tensor) -> torch.Tensor:
+        return ((p + extent) / resolution).round().long().clamp(0, size - 1)
+
+    dist = torch.full((n, size, size), math.inf)
+    s = cell(layout.start[:, :2].cpu())
+    rows = torch.arange(n)
+    dist[rows, s[:, 1], s[:, 0]] = 0.0
+    steps = [(dy, dx, resolution * math.hypot(dx, dy)) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+    steps = [t for t in steps if t[2] > 0]
+    pad = torch.full((n, size + 2, size + 2), math.inf)
+    for _ in range(4 * size):
+        pad[:, 1:-1, 1:-1] = dist
+        new = dist
+        for dy, dx, w in steps:
+            shifted = pad[:, 1 + dy : 1 + dy + size, 1 + dx : 1 + dx + size] + w
+            new = torch.minimum(new, shifted)
+        new = torch.where(free, new, math.inf)
+        new[rows, s[:, 1], s[:, 0]] = 0.0
+        if torch.equal(new, dist):
+            break
+        dist = new
+    g = cell(layout.goal.cpu())
+    return dist[rows, g[:, 1], g[:, 0]]
