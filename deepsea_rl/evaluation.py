@@ -51,7 +51,13 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from deepsea_rl import metrics as M
 from deepsea_rl.config import EnvConfig
 from deepsea_rl.env import EVENTS, REWARD_TERMS, MiningEnv
-from deepsea_rl.scenarios import Layout, path_layouts, sample_directional_layouts, sample_layouts
+from deepsea_rl.scenarios import (
+    LAYOUT_FIELDS,
+    Layout,
+    path_layouts,
+    sample_directional_layouts,
+    sample_layouts,
+)
 
 __all__ = [
     "PROTOCOLS",
@@ -747,16 +753,7 @@ def load_rollout(directory: str | Path) -> TensorDict:
 
 def layout_from_td(td: TensorDictBase) -> Layout:
     """Rebuild a :class:`Layout` from its saved TensorDict (``load_rollout(...)["layout"]``)."""
-    fields = (
-        "start",
-        "waypoints",
-        "num_waypoints",
-        "obstacles",
-        "obstacle_mask",
-        "max_steps",
-        "kind",
-    )
-    return Layout(**{k: td.get(k).clone() for k in fields}, batch_size=td.batch_size)
+    return Layout(**{k: td.get(k).clone() for k in LAYOUT_FIELDS}, batch_size=td.batch_size)
 
 
 def settings_from_mapping(cfg: Mapping[str, Any]) -> EvalSettings:

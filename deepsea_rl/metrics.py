@@ -26,6 +26,8 @@ from typing import Literal
 import torch
 from torch import Tensor
 
+from deepsea_rl.scenarios import path_waypoints
+
 __all__ = [
     "masked_mean",
     "polyline_distance",
@@ -470,17 +472,6 @@ def trajectory_spread(xy: Tensor, mask: Tensor | None = None) -> dict[str, Tenso
 # --------------------------------------------------------------------------------------------
 # reference paths
 # --------------------------------------------------------------------------------------------
-def _xs(length: float, spacing: float, dtype: torch.dtype, device: torch.device | str | None):
-    """``0, spacing, 2 spacing, ...`` up to and including ``length`` (m)."""
-    if length <= 0 or spacing <= 0:
-        raise ValueError(f"length and spacing must be > 0, got length={length}, spacing={spacing}")
-    n = int(math.floor(length / spacing + 1e-9))
-    x = torch.arange(n + 1, dtype=torch.float64) * spacing
-    if length - x[-1].item() > 1e-9 * max(1.0, length):
-        x = torch.cat([x, torch.tensor([float(length)], dtype=torch.float64)])
-    return x.to(dtype=dtype, device=device)
-
-
 def straight_path(
     length: float = 100.0,
     spacing: float = 10.0,
@@ -492,11 +483,11 @@ def straight_path(
 
     Returns:
         ``[P, 2]``: ``(0, 0), (spacing, 0), ..., (length, 0)``; the first row is the start, the
-        robot's targets are rows ``1:``. A last, shorter interval is added when ``length`` is
-        not a multiple of ``spacing``.
+        robot's targets are rows ``1:`` (see :func:`deepsea_rl.scenarios.path_waypoints`).
     """
-    x = _xs(length, spacing, torch.float64, None)
-    return torch.stack([x, torch.zeros_like(x)], dim=-1).to(dtype=dtype, device=device)
+    return path_waypoints(
+        "straight", length, spacing, include_start=True, dtype=dtype, device=device
+    )
 
 
 def s_path(
@@ -515,11 +506,16 @@ def s_path(
     Returns:
         ``[P, 2]`` ``(x, y)``; row 0 is the start ``(0, 0)``, the targets are rows ``1:``.
     """
-    if wavelength <= 0:
-        raise ValueError(f"wavelength must be > 0, got {wavelength}")
-    x = _xs(length, spacing, torch.float64, None)
-    y = amplitude * torch.sin(2.0 * math.pi * x / wavelength)
-    return torch.stack([x, y], dim=-1).to(dtype=dtype, device=device)
+    return path_waypoints(
+        "s_path",
+        length,
+        spacing,
+        amplitude,
+        wavelength,
+        include_start=True,
+        dtype=dtype,
+        device=device,
+    )
 
 
 def dense_reference(

@@ -19,6 +19,7 @@ from deepsea_rl.config import SCENARIOS, RobotParams, ScenarioConfig
 
 __all__ = [
     "KIND_IDS",
+    "LAYOUT_FIELDS",
     "Layout",
     "endpoint_clearance",
     "sample_layouts",
@@ -29,6 +30,15 @@ __all__ = [
 ]
 
 KIND_IDS = {"free": 0, "roe": 1, "ope": 2, "path": 3}
+LAYOUT_FIELDS = (
+    "start",
+    "waypoints",
+    "num_waypoints",
+    "obstacles",
+    "obstacle_mask",
+    "max_steps",
+    "kind",
+)
 
 
 @tensorclass
@@ -314,25 +324,36 @@ def path_waypoints(
     spacing: float = 10.0,
     amplitude: float = 10.0,
     wavelength: float = 50.0,
+    include_start: bool = False,
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str | None = None,
 ) -> torch.Tensor:
-    """Waypoints [P, 2] (m) every ``spacing`` m in x, excluding the start (0, 0).
+    """Waypoints [P, 2] (m) every ``spacing`` m in x from the start (0, 0) to ``length``.
 
-    'straight': the x axis; 's_path': ``y = amplitude sin(2π x / wavelength)``.
+    'straight': the x axis; 's_path': ``y = amplitude sin(2π x / wavelength)``. The start row
+    (0, 0) is left out unless ``include_start``; a last, shorter interval ends the path exactly at
+    ``length`` when it is not a multiple of ``spacing``. This is the single definition of the
+    test paths (``deepsea_rl.metrics`` builds its references from it).
     """
     if kind not in ("straight", "s_path"):
         raise ValueError(f"unknown path {kind!r}; choose 'straight' or 's_path'")
     if not (length > 0 and spacing > 0 and wavelength > 0):
         raise ValueError(
-            f"path length, spacing and wavelength must be positive, got {length!r}, "
-            f"{spacing!r}, {wavelength!r}"
+            f"path length, spacing and wavelength must be positive, got length={length!r}, "
+            f"spacing={spacing!r}, wavelength={wavelength!r}"
         )
-    xs = torch.arange(1, int(round(length / spacing)) + 1, dtype=torch.float64) * spacing
-    ys = (
-        torch.zeros_like(xs)
-        if kind == "straight"
-        else amplitude * torch.sin(2 * math.pi * xs / wavelength)
-    )
-    return torch.stack((xs, ys), dim=-1).float()
+    count = int(math.floor(length / spacing + 1e-9))
+    xs = torch.arange(count + 1, dtype=torch.float64) * spacing
+    if length - xs[-1].item() > 1e-9 * max(1.0, length):
+        xs = torch.cat([xs, torch.tensor([float(length)], dtype=torch.float64)])
+    if kind == "straight":
+        ys = torch.zeros_like(xs)
+    else:
+        ys = amplitude * torch.sin(2 * math.pi * xs / wavelength)
+    points = torch.stack((xs, ys), dim=-1)
+    if not include_start:
+        points = points[1:]
+    return points.to(dtype=dtype, device=device)
 
 
 def path_layouts(

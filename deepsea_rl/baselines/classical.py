@@ -53,6 +53,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from deepsea_rl.config import EnvConfig, RobotParams, SoilParams
 from deepsea_rl.dynamics import DynamicsParams, PhysicsConstants, control_step, initial_state
+from deepsea_rl.scenarios import LAYOUT_FIELDS
 
 __all__ = [
     "ClassicalGains",
@@ -824,7 +825,7 @@ def save_failures(layout, failed_mask: torch.Tensor, path: str | Path, **extra) 
     """
     mask = failed_mask.reshape(-1).to(torch.bool).cpu()
     rows = layout[mask.to(layout.start.device)].cpu()
-    data = {f: getattr(rows, f).clone() for f in _LAYOUT_FIELDS}
+    data = {f: getattr(rows, f).clone() for f in LAYOUT_FIELDS}
     for k, v in extra.items():
         data[k] = torch.as_tensor(v).cpu()[mask].clone()
     path = Path(path)
@@ -833,25 +834,14 @@ def save_failures(layout, failed_mask: torch.Tensor, path: str | Path, **extra) 
     return int(mask.sum())
 
 
-_LAYOUT_FIELDS = (
-    "start",
-    "waypoints",
-    "num_waypoints",
-    "obstacles",
-    "obstacle_mask",
-    "max_steps",
-    "kind",
-)
-
-
 def load_failures(path: str | Path):
     """Reload :func:`save_failures` output: ``(Layout, extras dict)``."""
     from deepsea_rl.scenarios import Layout
 
     data = torch.load(Path(path), weights_only=True)
     n = data["start"].shape[0]
-    layout = Layout(**{f: data[f] for f in _LAYOUT_FIELDS}, batch_size=[n])
-    return layout, {k: v for k, v in data.items() if k not in _LAYOUT_FIELDS}
+    layout = Layout(**{f: data[f] for f in LAYOUT_FIELDS}, batch_size=[n])
+    return layout, {k: v for k, v in data.items() if k not in LAYOUT_FIELDS}
 
 
 def shortest_path_lengths(
