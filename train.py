@@ -7,6 +7,20 @@
 
 Config: conf/config.yaml (groups env, robot, soil, noise, reward, algo, logger). See
 deepsea_rl/training.py for what a run writes.
+
+Launchers (Hydra plugins; each job is one process with algo.num_threads=1 by default):
+
+- basic (default): ``-m`` runs the jobs one after another in this process;
+- joblib (installed): ``hydra/launcher=joblib hydra.launcher.n_jobs=2`` runs them in parallel
+  worker processes on this machine (one per core);
+- submitit (``pip install hydra-submitit-launcher``): ``hydra/launcher=submitit_local`` or, on a
+  SLURM cluster, ``hydra/launcher=submitit_slurm hydra.launcher.partition=<p>
+  hydra.launcher.cpus_per_task=1 hydra.launcher.timeout_min=70`` (one SLURM job per run);
+- Ray (``pip install hydra-ray-launcher``, which pins its own ray version):
+  ``hydra/launcher=ray hydra.launcher.ray.remote.num_cpus=1`` (add ``hydra.launcher.ray.init.
+  address=auto`` to use a running Ray cluster).
+
+Every job writes to its own ``multirun/<date>/<time>/<job num>_<overrides>/`` directory.
 """
 
 import os

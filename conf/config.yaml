@@ -19,8 +19,8 @@ env:
 
 train:
   episodes: null  # stop after this many completed episodes (paper: 8000) ...
-  frames: 2000000  # ... or after this many env frames (whichever is set; both: first reached)
-  max_minutes: null  # optional wall-clock cap for this process
+  frames: 2300000  # ... or after this many env frames (whichever is set; both: first reached)
+  max_minutes: 57  # wall-clock cap for this process (null = none); the default run fits 1 h
   log_every_frames: 10000  # scalars every this many env frames
   rate_window: 100  # episodes in the success / collision / timeout rate window
   checkpoint_every_minutes: 10  # periodic checkpoints/last.pt (+ actor_<frames>.pt snapshot)

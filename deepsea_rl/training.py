@@ -570,6 +570,11 @@ class _Trainer:
     def _resume(self, resume: str | Path) -> None:
         file, data = load_training_checkpoint(resume, map_location=self.comp.device)
         check_config_compatible(data["config"], self.cfg, RESUME_KEYS, file)
+        for group in ("env", "robot", "soil", "noise", "reward"):
+            try:
+                check_config_compatible(data["config"], self.cfg, (group,), file)
+            except CheckpointError as diff:
+                warnings.warn(f"resuming with a different `{group}` config: {diff}", stacklevel=2)
         tr = data["training"]
         c = self.comp
         what = "?"
@@ -639,6 +644,7 @@ class _Trainer:
                     self.counters.updates += 1
                     st["updates"] += 1
             n_updates -= k
+        self.counters.update_debt += n_updates  # unpaid after a stop request: paid on resume
 
     def _log(self, logger: Any, bar: Any) -> dict[str, float]:
         st, c = self.stats, self.counters

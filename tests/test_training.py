@@ -143,13 +143,13 @@ def test_multirun_two_jobs_two_dirs(tmp_path):
         ("algo.nstep=0", "algo.nstep must be an integer >= 1"),
         ("algo.batch_size=2000", "algo.batch_size=2000 exceeds algo.buffer_size=1000"),
         ("env.num_envs=8", "env.num_envs=8 differs from algo.num_envs=4"),
-        ("train.frames=null", "set a training length"),
+        ("train.frames=null,train.max_minutes=null", "set a training length"),
     ],
 )
 def test_bad_settings_name_the_problem(override, message, tmp_path):
     """Bad training settings raise ValueError naming the setting."""
     with pytest.raises(ValueError, match=message):
-        train(_cfg(override), run_dir=tmp_path)
+        train(_cfg(*override.split(",")), run_dir=tmp_path)
 
 
 def test_unknown_env_option_lists_choices():

@@ -15,8 +15,8 @@ exploration_decay_every: 5000  # [T4] env frames
 policy_delay: 2  # [T4] actor + target update every 2nd critic update
 nstep: 5  # [T4] n of the n-step (DMSU) target; the paper compares 1..6, 5 is its best
 loss_function: l2  # critic loss (l2 = MSE, smooth_l1, l1)
-actor_hidden: [256, 256]  # [R] hidden widths (not given in the paper)
-critic_hidden: [256, 256]  # [R]
+actor_hidden: [128, 128]  # [R] hidden widths (not given; SPEC suggests 256: 1.4x slower, no better)
+critic_hidden: [128, 128]  # [R]
 # pipeline [R]
 num_envs: 64  # parallel envs of the batched MiningEnv (env.num_envs follows this value)
 steps_per_batch: 8  # batched env steps per collector batch: frames_per_batch = num_envs * this
@@ -25,7 +25,7 @@ warmup_frames: 10000  # uniform random actions in [-1, 1] and no updates for thi
 sample_chunk: 64  # updates whose batches are drawn from the buffer in one sample call
 # speed [R]
 device: cpu  # cpu | cuda | cuda:N
-num_threads: 1  # torch.set_num_threads (1: best on a shared CPU; 2 may help on an idle 2-core box)
-matmul_precision: medium  # torch.set_float32_matmul_precision: medium = bf16 matmuls on AMX/bf16 CPUs, highest = fp32
+num_threads: 1  # torch.set_num_threads; 2 measured slower here (small matmuls, shared cores)
+matmul_precision: highest  # float32 matmuls; medium = bf16 on AMX CPUs (1.5x faster at 256 wide)
 fused_adam: true  # single-kernel Adam
-compile: false  # torch.compile the TD3 update (true or a dict of torch.compile kwargs)
+compile: false  # torch.compile the update (true or a dict of kwargs); 1.2-2x SLOWER on this CPU

@@ -1,0 +1,86 @@
+"""Learning regression (Brax-style): a short run on the obstacle-free scenario must learn.
+
+Short target (30 m), 150-step episodes, small networks and faster optimiser settings than
+Table 4 keep it to about 2 minutes on a 2-core CPU. The deterministic actor is evaluated on 64
+fresh layouts (fixed seed); with learning broken (e.g. ``algo.actor_lr=0 algo.critic_lr=0``) it
+stays at the untrained policy's ~3 % success.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+
+from deepsea_rl.agent import make_actor
+from deepsea_rl.checkpoint import load_actor
+from deepsea_rl.env import MiningEnv
+from deepsea_rl.training import _env_config, train
+
+CONF = Path(__file__).resolve().parent.parent / "conf"
+OVERRIDES = [
+    "env=free",
+    "env.scenarios.target_distance=30",
+    "env.scenarios.obstacle_radius=[2,5]",  # free has no obstacles; keeps the config valid
+    "env.scenarios.obstacle_margin=5",
+    "env.max_steps=150",
+    "algo.actor_hidden=[64,64]",
+    "algo.critic_hidden=[64,64]",
+    "algo.actor_lr=1e-3",
+    "algo.critic_lr=1e-3",
+    "algo.tau=0.005",
+    "algo.batch_size=256",
+    "algo.num_envs=32",
+    "algo.steps_per_batch=8",
+    "algo.updates_per_frame=0.25",
+    "algo.warmup_frames=2048",
+    "algo.exploration_decay_every=50000",
+    "algo.num_threads=1",
+    "train.frames=100000",
+    "train.progress=false",
+    "train.export=false",
+    "logger=none",
+]
+
+
+def evaluate(actor, cfg, num_envs: int = 64, seed: int = 12345) -> tuple[float, float]:
+    """(success rate, mean return) of the deterministic actor, one episode per fresh layout."""
+    env_cfg = _env_config(OmegaConf.to_container(cfg, resolve=True))
+    env_cfg.num_envs = num_envs
+    env = MiningEnv(env_cfg, seed=seed)
+    td = env.reset()
+    finished = torch.zeros(num_envs, dtype=torch.bool)
+    goal = torch.zeros(num_envs, dtype=torch.bool)
+    ret = torch.zeros(num_envs)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(env_cfg.max_steps):
+            td = env.step(actor(td))
+            nxt = td["next"]
+            done = nxt["done"][:, 0]
+            ret += torch.where(finished, 0.0, nxt["reward"][:, 0])
+            goal |= ~finished & done & nxt["events", "goal"][:, 0]
+            finished |= done
+            if finished.all():
+                break
+            td = step_mdp(td)
+    return goal.float().mean().item(), ret.mean().item()
+
+
+@pytest.mark.slow
+def test_short_training_reaches_the_target(tmp_path):
+    """~2 min of training on `env=free` beats the untrained actor: >= 60 % success, +100 return."""
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("config", overrides=OVERRIDES)
+    summary = train(cfg, run_dir=tmp_path)
+    assert summary["frames"] >= 100000
+    torch.manual_seed(0)
+    untrained = make_actor(hidden=(64, 64)).eval()
+    success0, return0 = evaluate(untrained, cfg)
+    success, ret = evaluate(load_actor(tmp_path / "checkpoints" / "final.pt"), cfg)
+    assert success0 <= 0.1
+    assert success >= 0.6, f"success {success:.2f} (untrained {success0:.2f})"
+    assert ret >= return0 + 100, f"mean return {ret:.1f} vs untrained {return0:.1f}"
