@@ -3,7 +3,7 @@
 Examples::
 
     python evaluate.py checkpoint=outputs/train/.../checkpoints/final.pt
-    python evaluate.py policy=straight protocol=straight,s_path trials=100 seed=1
+    python evaluate.py policy=straight protocol=straight,s_path,s_tight trials=100 seed=1
     python evaluate.py policy=classical env.noise.mu=0.2
 
 Writes ``metrics.json``, ``report.md``, ``trials_<protocol>.csv``, ``rollouts/<protocol>/`` and
@@ -60,6 +60,9 @@ def _print_summary(metrics: dict, out_dir: str) -> None:
         )
     header = ("protocol", "trials", "completion", "collision", "deviation m", "speed m/s", "wall s")
     print(markdown_table(header, rows))
+    path = metrics["meta"].get("policy", {}).get("path")
+    if path:
+        print(f"policy: {path}")
     print(f"outputs: {out_dir}")
 
 

@@ -4,6 +4,7 @@
     python train.py -m env=roe,ope,dte algo.nstep=1,2,3,4,5,6 seed=1,2,3   # sequential sweep
     python train.py -m hydra/launcher=joblib hydra.launcher.n_jobs=2 algo.nstep=1,5
     python train.py resume=outputs/2025-01-01/12-00-00       # continue a run (same overrides)
+    python train.py -m +study=evaluate algo.nstep=1,5 seed=1,2,3   # study: README "Studies"
 
 Config: conf/config.yaml (groups env, robot, soil, noise, reward, algo, logger). See
 deepsea_rl/training.py for what a run writes.
@@ -38,7 +39,7 @@ from deepsea_rl.training import train  # noqa: E402
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
-def main(cfg: DictConfig) -> dict:
+def main(cfg: DictConfig) -> dict | float:
     """Hydra entry point: one training run in Hydra's output directory."""
     try:
         summary = train(cfg)
@@ -48,6 +49,9 @@ def main(cfg: DictConfig) -> dict:
     if summary["interrupted"]:
         print(f"interrupted by {summary['stop_reason']}; checkpoint: {summary['checkpoint']}")
         raise SystemExit(128 + int(summary["signal"]))
+    objective = (cfg.get("study") or {}).get("objective")  # +study=optuna: a float for the sweeper
+    if objective:
+        return float(summary[objective])
     return summary
 
 

@@ -188,10 +188,8 @@ def compile_kwargs() -> dict | None:
     return None
 
 
-def bench_env(
-    num_envs: int, mode: str, seconds: float, repeats: int, warmup: float, stagger: bool
-) -> dict:
-    """``MiningEnv`` env steps/s with a ``step_and_maybe_reset`` loop on random actions.
+def make_env_stepper(num_envs: int, mode: str, warmup: float, stagger: bool) -> tuple:
+    """A warmed-up ``step()`` (one ``step_and_maybe_reset`` on random actions) and its facts.
 
     ``mode``: 'eager', 'compiled' (``MiningEnv``'s own compiled step) or 'torchrl-compile'
     (TorchRL's ``compile=True`` env argument: ``torch.compile`` of ``step_and_maybe_reset``).
@@ -221,18 +219,35 @@ def bench_env(
     first = warm_up(step, warmup, min_calls=3 if mode == "eager" else 20)
     state["i"] = 0
     state["done"].zero_()
-    rates = time_windows(step, seconds, repeats)
-    calls, done = state["i"], int(state["done"])
-    return {
-        "batched_calls_per_s": statistics.median(rates),
-        "steps_per_s": statistics.median(rates) * num_envs,
-        "repeats_steps_per_s": [r * num_envs for r in rates],
+    facts = {
         "first_call_s": first,
         "build_and_reset_s": build_s,
-        "episodes_ended_per_1k_steps": 1000.0 * done / max(1, calls * num_envs),
         "staggered_step_counters": staggered,
         "constructor_kwargs": sorted(kwargs),
     }
+    return step, state, facts
+
+
+def bench_envs(
+    num_envs: int, modes: list[str], seconds: float, repeats: int, warmup: float, stagger: bool
+) -> dict[str, dict]:
+    """``MiningEnv`` env steps/s per mode, the modes' timed windows interleaved (A B A B ...)."""
+    steppers = {m: make_env_stepper(num_envs, m, warmup, stagger) for m in modes}
+    rates: dict[str, list[float]] = {m: [] for m in modes}
+    for _ in range(repeats):
+        for m, (step, _, _) in steppers.items():
+            rates[m] += time_windows(step, seconds, 1)
+    out = {}
+    for m, (_, state, facts) in steppers.items():
+        calls, done = state["i"], int(state["done"])
+        out[m] = {
+            "batched_calls_per_s": statistics.median(rates[m]),
+            "steps_per_s": statistics.median(rates[m]) * num_envs,
+            "repeats_steps_per_s": [r * num_envs for r in rates[m]],
+            "episodes_ended_per_1k_steps": 1000.0 * done / max(1, calls * num_envs),
+            **facts,
+        }
+    return out
 
 
 def bench_physics(
@@ -352,6 +367,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="also time MiningEnv(compile=True): TorchRL's torch.compile of step_and_maybe_reset",
     )
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--no-physics", action="store_true", help="skip the physics-only rows")
     p.add_argument(
         "--stagger",
         action=argparse.BooleanOptionalAction,
@@ -410,11 +426,18 @@ def main(argv: list[str] | None = None) -> dict:
     rows = []
     for n in args.sizes:
         env_rows, phys_rows = {}, {}
-        for mode in env_modes:
-            r = bench_env(n, mode, args.seconds, args.repeats, args.warmup, args.stagger)
+        measured = bench_envs(n, env_modes, args.seconds, args.repeats, args.warmup, args.stagger)
+        for mode, r in measured.items():
             env_rows[mode] = {"num_envs": n, "mode": f"env {mode}", "kind": "env", **r}
-            print(f"  n={n} env {mode}: {fmt_rate(r['steps_per_s'])} steps/s", file=sys.stderr)
-        for mode in modes:
+            print(
+                f"  n={n} env {mode}: {fmt_rate(r['steps_per_s'])} steps/s "
+                f"(first call {r['first_call_s']:.1f} s)",
+                file=sys.stderr,
+            )
+        if "eager" in measured and "compiled" in measured:
+            ratio = measured["compiled"]["steps_per_s"] / measured["eager"]["steps_per_s"]
+            print(f"  n={n} compiled / eager (interleaved windows): {ratio:.2f}", file=sys.stderr)
+        for mode in [] if args.no_physics else modes:
             r = bench_physics(n, physics_fns[mode], args.seconds, args.repeats, args.warmup)
             phys_rows[mode] = {"num_envs": n, "mode": f"physics {mode}", "kind": "physics", **r}
             print(f"  n={n} physics {mode}: {fmt_rate(r['steps_per_s'])} steps/s", file=sys.stderr)

@@ -1,4 +1,4 @@
-"""TD3 update speed: our TorchRL update vs a hand-written plain-torch TD3 update, same run.
+"""TD3 update speed: our updates vs a hand-written plain-torch TD3 update, same run.
 
     python bench/update_speed.py                       # Table 4 sizes: batch 512, 256x256 MLPs
     python bench/update_speed.py --precision medium    # bf16 matmuls (AMX CPUs) for both
@@ -9,12 +9,16 @@ and median ms per update:
 
 - ``plain``: twin critics + actor + targets as ``nn.Sequential``s, two ``torch.optim.Adam``s,
   Polyak update with ``torch._foreach_lerp_`` -- what one would write by hand;
-- ``ours``: the training update (``deepsea_rl.training.build``: TorchRL ``TD3Loss`` with the
-  n-step TD(0) estimator, fused Adam, ``SoftUpdate``) on a fixed batch;
-- ``ours+sample``: the same plus drawing the batch from a filled replay buffer, as the training
-  loop does (one ``sample`` call per ``--sample-chunk`` updates);
+- ``plain-fused``: the same with ``torch.optim.Adam(fused=True)`` (ours uses fused Adam too);
+- ``torchrl``: the TorchRL update (``algo.update_impl=torchrl``: ``TD3Loss.value_loss`` /
+  ``actor_loss`` with the n-step TD(0) estimator, fused Adam, ``SoftUpdate``) on a fixed batch;
+- ``fast``: the default update (``algo.update_impl=fast``, :mod:`deepsea_rl.fast_td3`: the same
+  maths on the same tensors without TensorDict bookkeeping, bit-identical to ``torchrl``);
+- ``fast+sample``: ``fast`` plus drawing the batch from a filled replay buffer, as the training
+  loop does (one ``deepsea_rl.replay.sample_fields`` call per ``--sample-chunk`` updates);
 
-and prints the ratio ours / plain. Then it times the whole collect step (TorchRL ``Collector``
+and prints the ratios to ``plain``. ``--batch 512 1024 2048 4096`` repeats it per batch size
+and prints updates/s per size. Then it times the whole collect step (TorchRL ``Collector``
 on the batched env with the exploration policy) in env frames/s. Not a test.
 """
 
@@ -26,6 +30,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import torch
 from tensordict import TensorDict
@@ -134,38 +139,35 @@ def compose(overrides: list[str]):
         return hydra_compose("config", overrides=overrides)
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--batch", type=int, default=512)
-    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--precision", default="highest", choices=["highest", "high", "medium"])
-    p.add_argument("--rounds", type=int, default=10)
-    p.add_argument("--chunk", type=int, default=20, help="updates per timed chunk")
-    p.add_argument("--sample-chunk", type=int, default=64)
-    p.add_argument("--compile", action="store_true", help="torch.compile our update")
-    p.add_argument("--num-envs", type=int, default=64)
-    p.add_argument("--steps-per-batch", type=int, default=8)
-    p.add_argument("--collect-batches", type=int, default=20)
-    p.add_argument("--skip-collect", action="store_true")
-    p.add_argument("--device", default="cpu")
-    args = p.parse_args()
+def _plain(args: argparse.Namespace, dev: torch.device, fused: bool = False) -> PlainTD3:
+    torch.manual_seed(0)
+    plain = PlainTD3(args.hidden)
+    for m in (plain.actor, plain.q1, plain.q2, plain.actor_t, plain.q1_t, plain.q2_t):
+        m.to(dev)
+    if fused:
+        lr = 1e-4
+        plain.actor_opt = torch.optim.Adam(plain.actor.parameters(), lr=lr, fused=True)
+        critic = [*plain.q1.parameters(), *plain.q2.parameters()]
+        plain.critic_opt = torch.optim.Adam(critic, lr=lr, fused=True)
+    return plain
 
+
+def time_batch(args: argparse.Namespace, batch_size: int) -> tuple[dict, Any]:
+    """Interleaved timings (ms per update) of every variant at one batch size."""
     from omegaconf import OmegaConf
 
-    from deepsea_rl.training import build, make_collector
+    from deepsea_rl.agent import make_update_fn
+    from deepsea_rl.replay import sample_fields
+    from deepsea_rl.training import build
 
-    torch.set_num_threads(args.threads)
-    torch.set_float32_matmul_precision(args.precision)
     hidden = "[" + ",".join(map(str, args.hidden)) + "]"
     cfg = compose(
         [
             f"algo.actor_hidden={hidden}",
             f"algo.critic_hidden={hidden}",
-            f"algo.batch_size={args.batch}",
+            f"algo.batch_size={batch_size}",
             f"algo.num_envs={args.num_envs}",
             f"algo.steps_per_batch={args.steps_per_batch}",
-            f"algo.compile={str(args.compile).lower()}",
             f"algo.device={args.device}",
             f"algo.matmul_precision={args.precision}",
         ]
@@ -176,37 +178,44 @@ def main() -> None:
     rb = comp.replay_buffer
     for i in range(32000 // (args.num_envs * 50) + 2):
         rb.extend(random_rollout(args.num_envs, 50, seed=i).to(dev))
-    torch.manual_seed(0)
-    plain = PlainTD3(args.hidden)
-    if dev.type != "cpu":
-        for m in (plain.actor, plain.q1, plain.q2, plain.actor_t, plain.q1_t, plain.q2_t):
-            m.to(dev)
-    batches = [random_batch(args.batch, s).to(dev) for s in range(8)]
+    upd = {
+        impl: make_update_fn(
+            comp.loss,
+            comp.actor_optimizer,
+            comp.critic_optimizer,
+            comp.target_updater,
+            compile=args.compile,
+            impl=impl,
+        )
+        for impl in ("torchrl", "fast")
+    }
+    plain = _plain(args, dev)
+    plain_fused = _plain(args, dev, fused=True)
+    batches = [random_batch(batch_size, s).to(dev) for s in range(8)]
     sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
-    state = {"i": 0, "big": None, "j": 0}
+    state = {"big": None, "j": 0}
 
-    def ours(i: int) -> None:
-        comp.update_fn(batches[i % 8], i % 2 == 1)
-
-    def ours_sample(i: int) -> None:
+    def sampled(i: int) -> None:
         if state["big"] is None or state["j"] >= args.sample_chunk:
-            n = args.sample_chunk * args.batch
-            state["big"] = rb.sample(n).reshape(args.sample_chunk, args.batch)
+            n = args.sample_chunk * batch_size
+            state["big"] = sample_fields(rb, n).reshape(args.sample_chunk, batch_size)
             state["j"] = 0
-        comp.update_fn(state["big"][state["j"]], i % 2 == 1)
+        upd["fast"](state["big"][state["j"]], i % 2 == 1)
         state["j"] += 1
 
     fns = {
         "plain": lambda i: plain.update(batches[i % 8], i % 2 == 1),
-        "ours": ours,
-        "ours+sample": ours_sample,
+        "plain-fused": lambda i: plain_fused.update(batches[i % 8], i % 2 == 1),
+        "torchrl": lambda i: upd["torchrl"](batches[i % 8], i % 2 == 1),
+        "fast": lambda i: upd["fast"](batches[i % 8], i % 2 == 1),
+        "fast+sample": sampled,
     }
     t0 = time.perf_counter()
     for f in fns.values():
         for i in range(6):
             f(i)
     sync()
-    print(f"warm-up (incl. compile if any): {time.perf_counter() - t0:.1f} s")
+    warm = time.perf_counter() - t0
     times: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(args.rounds):
         for name, f in fns.items():
@@ -217,20 +226,55 @@ def main() -> None:
             sync()
             times[name].append(1e3 * (time.perf_counter() - t) / args.chunk)
     print(
-        f"TD3 update, batch {args.batch}, hidden {args.hidden}, threads {args.threads}, "
-        f"matmul precision {args.precision}, device {dev}, compile {args.compile}"
+        f"TD3 update, batch {batch_size}, hidden {args.hidden}, threads {args.threads}, "
+        f"matmul precision {args.precision}, device {dev}, compile {args.compile} "
+        f"(warm-up {warm:.1f} s)"
     )
     med = {k: statistics.median(v) for k, v in times.items()}
     for name, v in times.items():
         print(
             f"  {name:12s} min {min(v):7.2f} ms  median {med[name]:7.2f} ms  "
-            f"-> {1e3 / med[name]:6.0f} updates/s"
+            f"-> {1e3 / med[name]:6.0f} updates/s  ({med[name] / med['plain']:.2f}x plain)"
         )
     print(
-        f"  ratio ours / plain (median): {med['ours'] / med['plain']:.2f}; "
-        f"ours+sample / plain: {med['ours+sample'] / med['plain']:.2f}; "
-        f"(min): {min(times['ours']) / min(times['plain']):.2f}"
+        f"  ratio (median) fast / plain {med['fast'] / med['plain']:.2f}, "
+        f"fast / plain-fused {med['fast'] / med['plain-fused']:.2f}, "
+        f"torchrl / plain {med['torchrl'] / med['plain']:.2f}, "
+        f"fast / torchrl {med['fast'] / med['torchrl']:.2f}, "
+        f"fast+sample / plain {med['fast+sample'] / med['plain']:.2f}"
     )
+    return med, (comp, plain_cfg)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--batch", type=int, nargs="+", default=[512], help="one or more sizes")
+    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--precision", default="highest", choices=["highest", "high", "medium"])
+    p.add_argument("--rounds", type=int, default=10)
+    p.add_argument("--chunk", type=int, default=20, help="updates per timed chunk")
+    p.add_argument("--sample-chunk", type=int, default=64)
+    p.add_argument("--compile", action="store_true", help="torch.compile our updates")
+    p.add_argument("--num-envs", type=int, default=64)
+    p.add_argument("--steps-per-batch", type=int, default=8)
+    p.add_argument("--collect-batches", type=int, default=20)
+    p.add_argument("--skip-collect", action="store_true")
+    p.add_argument("--device", default="cpu")
+    args = p.parse_args()
+
+    torch.set_num_threads(args.threads)
+    torch.set_float32_matmul_precision(args.precision)
+    summary = {}
+    for bs in args.batch:
+        summary[bs], (comp, plain_cfg) = time_batch(args, bs)
+    if len(args.batch) > 1:
+        print("updates/s (median) by batch size:")
+        for bs, med in summary.items():
+            row = "  ".join(f"{k} {1e3 / v:6.0f}" for k, v in med.items())
+            print(f"  batch {bs:5d}: {row}  | fast/plain {med['fast'] / med['plain']:.2f}")
+
+    from deepsea_rl.training import make_collector
 
     if args.skip_collect:
         return

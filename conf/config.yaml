@@ -13,21 +13,34 @@ defaults:
 
 seed: 24  # [T4] seeds torch (network init, exploration and target noise), the env, the sampler
 resume: null  # checkpoint file or run dir to continue (same overrides as the original run)
+# UNSAFE opt-in: resume from an old-format checkpoint with the full pickle loader (runs any code
+# the file holds; only for files you trust). Default: weights_only loading, pickled objects refused
+allow_unsafe: false
 
 env:
   num_envs: ${algo.num_envs}  # training envs are set by algo.num_envs
 
 train:
   episodes: null  # stop after this many completed episodes (paper: 8000) ...
-  frames: 2300000  # ... or after this many env frames (whichever is set; both: first reached)
+  frames: 800000  # ... or after this many env frames (whichever is set; both: first reached)
   max_minutes: 57  # wall-clock cap for this process (null = none); the default run fits 1 h
   log_every_frames: 10000  # scalars every this many env frames
   rate_window: 100  # episodes in the success / collision / timeout rate window
   checkpoint_every_minutes: 10  # periodic checkpoints/last.pt (+ actor_<frames>.pt snapshot)
+  # ... and/or every this many env frames (null = off); the previous last.pt stays as last.prev.pt
+  checkpoint_every_frames: null
   save_buffer: true  # include the replay buffer in full checkpoints (needed for exact resume)
   trajectory_every: 0  # >0: save every k-th episode of env 0 step by step under trajectories/
   export: true  # write actor_exported.pt2 (torch.export) at the end
   progress: true  # tqdm bar
+  # validation: the deterministic actor on a fixed set (seeds no test protocol uses), one batch
+  validate_every_frames: 100000  # run it every this many env frames (null or 0 = off)
+  validation:  # rows of each group in the validation batch (see deepsea_rl/validation.py)
+    roe: 96
+    ope: 96
+    straight: 16
+    s_path: 16
+    seed: 1000003  # seeds the validation layouts and noise (namespace apart from evaluate.py's)
 
 hydra:
   run:
@@ -40,4 +53,4 @@ hydra:
     chdir: false
     config:
       override_dirname:
-        exclude_keys: [resume, train.progress, hydra.launcher.n_jobs]
+        exclude_keys: [resume, allow_unsafe, train.progress, hydra.launcher.n_jobs]

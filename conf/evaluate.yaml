@@ -1,12 +1,15 @@
 # evaluate.py: the SPEC §6 test protocols on one policy (deepsea_rl/evaluation.py).
-#   python evaluate.py checkpoint=outputs/.../checkpoints/final.pt
-#   python evaluate.py policy=straight protocol=straight,s_path trials=100 seed=1
+#   python evaluate.py checkpoint=outputs/<date>/<time>   (a run dir: its best.pt)
+#   python evaluate.py policy=straight protocol=straight,s_path,s_tight trials=100 seed=1
 defaults:
   - policy: checkpoint  # checkpoint | straight | classical (conf/policy/*.yaml)
   - _self_
 
-checkpoint: null  # training checkpoint or exported actor file (or a run dir holding one)
-protocol: all  # all | straight | s_path | obstacles | multidir | repeat; list or comma string
+checkpoint: null  # training checkpoint or exported actor file, or a run dir (its checkpoints/best.pt, else final/last)
+# UNSAFE opt-in: load an old-format checkpoint or a pickled nn.Module with the full pickle loader
+# (runs any code the file holds; only for files you trust). Default: weights_only loading
+allow_unsafe: false
+protocol: all  # all | straight | s_path | s_tight | obstacles | multidir | repeat; list or comma string
 trials: 500  # trials per protocol (per direction for multidir: 8 x trials envs)
 seed: 0  # fixes the test set: layouts and env noise (same seed = same layouts for every policy)
 device: cpu

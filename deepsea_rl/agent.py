@@ -76,35 +76,69 @@ class _ScaledTanh(nn.Module):
         return f"low={self.offset - self.scale}, high={self.offset + self.scale}"
 
 
+class TieSides(nn.Module):
+    """``[left, right] -> [left, left, right, right]``: one command per side (L1 L2 R1 R2)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x.repeat_interleave(2, dim=-1)
+
+
 def make_actor(
     obs_dim: int = OBS_DIM,
     action_dim: int = ACTION_DIM,
     hidden: Sequence[int] = HIDDEN,
     action_low: float = -1.0,
     action_high: float = 1.0,
+    tie_sides: bool = False,
 ) -> TensorDictModule:
-    """Deterministic actor: ReLU MLP, tanh output scaled to the action bounds."""
-    net = nn.Sequential(
+    """Deterministic actor: ReLU MLP, tanh output scaled to the action bounds.
+
+    ``tie_sides=True``: the MLP has 2 outputs (left, right) and both tracks of a side get the
+    same command (:class:`TieSides`); the action stays 4-wide, so env, critics and TD3 are
+    unchanged. In the SPEC §1.3 model the front and rear track of a side are interchangeable
+    (equal load and contact; the yaw moment sees only side sums), while an untied actor can
+    settle on a "diagonal" command (L1 and R2 fast, L2 and R1 slow) whose speed is capped by
+    the slower track of each side: see docs/experiments.md.
+    """
+    if tie_sides and action_dim != 4:
+        raise ValueError(f"tie_sides needs the 4-track action (L1 L2 R1 R2), got {action_dim}")
+    layers: list[nn.Module] = [
         MLP(
             in_features=obs_dim,
-            out_features=action_dim,
+            out_features=2 if tie_sides else action_dim,
             num_cells=list(hidden),
             activation_class=nn.ReLU,
         ),
         _ScaledTanh(action_low, action_high),
-    )
-    return TensorDictModule(net, in_keys=["observation"], out_keys=["action"])
+    ]
+    if tie_sides:
+        layers.append(TieSides())
+    return TensorDictModule(nn.Sequential(*layers), in_keys=["observation"], out_keys=["action"])
 
 
 def make_qvalue(
-    obs_dim: int = OBS_DIM, action_dim: int = ACTION_DIM, hidden: Sequence[int] = HIDDEN
+    obs_dim: int = OBS_DIM,
+    action_dim: int = ACTION_DIM,
+    hidden: Sequence[int] = HIDDEN,
+    layer_norm: bool = False,
 ) -> ValueOperator:
-    """Critic ``Q(s, a)``: ReLU MLP on ``cat(observation, action)`` -> ``state_action_value``."""
+    """Critic ``Q(s, a)``: ReLU MLP on ``cat(observation, action)`` -> ``state_action_value``.
+
+    ``layer_norm=True`` puts a ``LayerNorm`` after every hidden linear layer (before the ReLU),
+    the normalised critic of e.g. Ball et al. 2023 / SimBa.
+    """
+    norm = {}
+    if layer_norm:
+        norm = {
+            "norm_class": nn.LayerNorm,
+            "norm_kwargs": [{"normalized_shape": int(h)} for h in hidden],
+        }
     net = MLP(
         in_features=obs_dim + action_dim,
         out_features=1,
         num_cells=list(hidden),
         activation_class=nn.ReLU,
+        **norm,
     )
     return ValueOperator(net, in_keys=["observation", "action"], out_keys=["state_action_value"])
 
@@ -114,20 +148,28 @@ def make_critics(
     action_dim: int = ACTION_DIM,
     hidden: Sequence[int] = HIDDEN,
     num_critics: int = 2,
+    layer_norm: bool = False,
 ) -> list[ValueOperator]:
     """``num_critics`` independently initialised critics (TD3's twin Q networks)."""
-    return [make_qvalue(obs_dim, action_dim, hidden) for _ in range(num_critics)]
+    return [make_qvalue(obs_dim, action_dim, hidden, layer_norm) for _ in range(num_critics)]
 
 
 def exploration_sigma(
-    t: int | float, sigma0: float = 0.1, base: float = 0.9, every: float = 5000
+    t: int | float,
+    sigma0: float = 0.1,
+    base: float = 0.9,
+    every: float = 5000,
+    sigma_min: float = 0.0,
 ) -> float:
-    """Exploration noise std after ``t`` env steps: ``sigma0 · base^(t / every)`` (Table 4)."""
-    return sigma0 * base ** (t / every)
+    """Exploration noise std after ``t`` env steps: ``max(sigma_min, sigma0 · base^(t / every))``.
+
+    Table 4 is ``sigma_min = 0`` (the noise is below 0.01 after ~110 k frames).
+    """
+    return max(sigma_min, sigma0 * base ** (t / every))
 
 
 class ExponentialGaussianModule(AdditiveGaussianModule):
-    """Additive Gaussian exploration noise with ``σ(t) = σ0 · base^(t / every)``.
+    """Additive Gaussian exploration noise with ``σ(t) = max(σ_min, σ0 · base^(t / every))``.
 
     ``t`` counts environment steps (frames) and advances with :meth:`step`; it is a buffer,
     so it is saved with ``state_dict``. Noise is only added under the RANDOM exploration
@@ -140,17 +182,20 @@ class ExponentialGaussianModule(AdditiveGaussianModule):
         sigma_init: float = 0.1,
         decay_base: float = 0.9,
         decay_every: float = 5000,
+        sigma_min: float = 0.0,
         *,
         action_key: str = "action",
     ) -> None:
-        if sigma_init < 0 or not 0.0 < decay_base <= 1.0 or decay_every <= 0:
+        bad = sigma_init < 0 or not 0.0 < decay_base <= 1.0 or decay_every <= 0
+        if bad or not 0.0 <= sigma_min < float("inf"):
             raise ValueError(
                 f"bad exploration schedule: sigma_init={sigma_init}, decay_base={decay_base}, "
-                f"decay_every={decay_every}"
+                f"decay_every={decay_every}, sigma_min={sigma_min}"
             )
         super().__init__(spec, sigma_init=float(sigma_init), sigma_end=0.0, action_key=action_key)
         self.decay_base = float(decay_base)
         self.decay_every = float(decay_every)
+        self.sigma_min = float(sigma_min)
         self.register_buffer("env_steps", torch.zeros((), dtype=torch.int64))
 
     def step(self, frames: int = 1) -> None:
@@ -166,7 +211,7 @@ class ExponentialGaussianModule(AdditiveGaussianModule):
     def _refresh_sigma(self) -> None:
         exponent = self.env_steps.to(torch.float64) / self.decay_every
         sigma = self.sigma_init.to(torch.float64) * torch.pow(self.decay_base, exponent)
-        self.sigma.copy_(sigma)
+        self.sigma.copy_(sigma.clamp_min(self.sigma_min))
 
 
 def make_exploration_policy(
@@ -177,13 +222,14 @@ def make_exploration_policy(
     action_dim: int = ACTION_DIM,
     action_low: float = -1.0,
     action_high: float = 1.0,
+    sigma_min: float = 0.0,
 ) -> TensorDictSequential:
     """``actor`` followed by :class:`ExponentialGaussianModule` (index 1 of the result).
 
     Call ``policy[1].step(frames)`` once per collector batch with its number of env frames.
     """
     spec = make_action_spec(action_dim, action_low, action_high)
-    noise = ExponentialGaussianModule(spec, sigma_init, decay_base, decay_every)
+    noise = ExponentialGaussianModule(spec, sigma_init, decay_base, decay_every, sigma_min)
     return TensorDictSequential(actor, noise)
 
 
@@ -342,6 +388,7 @@ def make_update_fn(
     critic_optimizer: torch.optim.Optimizer,
     target_updater: SoftUpdate,
     compile: bool | dict = False,
+    impl: str = "torchrl",
 ) -> Callable[[TensorDictBase, bool], tuple[torch.Tensor, ...]]:
     """``update(batch, update_actor) -> (loss_qvalue, loss_actor, q_value, target_value)``.
 
@@ -349,7 +396,23 @@ def make_update_fn(
     callable; ``compile=True`` (or a dict of ``torch.compile`` kwargs) wraps it in
     :func:`torch.compile`. The outputs are detached tensors, so a caller can accumulate them
     without host syncs.
+
+    ``impl="torchrl"`` runs ``loss.value_loss`` / ``loss.actor_loss`` and ``target_updater``;
+    ``impl="fast"`` runs :class:`deepsea_rl.fast_td3.FastTD3Update`, the same maths on the same
+    tensors without TensorDict bookkeeping (bit-identical results, ``tests/test_fast_update.py``;
+    1.3-1.8x faster on CPU). The fast one also exposes ``update.step(obs, act, reward, next_obs,
+    terminal, steps, update_actor)`` for callers that hold the tensors.
     """
+    if impl not in ("torchrl", "fast"):
+        raise ValueError(f"update impl must be 'torchrl' or 'fast', got {impl!r}")
+    if impl == "fast":
+        from deepsea_rl.fast_td3 import FastTD3Update
+
+        fast = FastTD3Update(loss, actor_optimizer, critic_optimizer, target_updater)
+        if compile:
+            kwargs = compile if isinstance(compile, dict) else {}
+            return torch.compile(fast.__call__, **kwargs)
+        return fast
 
     def update(batch: TensorDictBase, update_actor: bool) -> tuple[torch.Tensor, ...]:
         return _td3_update(

@@ -24,11 +24,30 @@ and, in a full (resumable) checkpoint, ``training``: a dict with
 :func:`load_actor` only needs the four required keys, so evaluation reads any of them.
 :func:`save_checkpoint` writes atomically; :func:`resolve_checkpoint_path` accepts a file or a
 run directory; :func:`load_training_checkpoint` also checks the ``training`` part.
+
+Safety: a checkpoint holds only tensors, plain containers (dict, list, tuple), numbers, strings
+and ``None`` (:func:`save_checkpoint` refuses anything else), and every reader loads it with
+``torch.load(..., weights_only=True)``: a file whose pickle names any other Python global (a
+pickled object, or code to run) is refused with a :class:`CheckpointError` naming the file and
+the global, before anything in it runs. ``allow_unsafe=True`` (``allow_unsafe=true`` on the
+``train.py`` / ``evaluate.py`` command line, ``--allow-unsafe`` for ``python -m
+deepsea_rl.export``) is the one opt-in to the full pickle loader, for old-format checkpoints or
+whole-module pickles from a source you trust: **it runs any code the file holds.**
+
+Crash safety: :func:`save_checkpoint` writes a temp file, fsyncs it and ``os.replace``-s it over
+the target, so a reader never sees a half-written file; with ``keep_previous=True`` the file it
+replaces stays as ``<name>.prev.pt`` (training keeps ``last.prev.pt``), and
+:func:`load_training_checkpoint` falls back to that one, with a warning naming both, when the
+newer file is truncated or empty.
 """
 
 from __future__ import annotations
 
+import collections
 import os
+import pickle
+import re
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -42,12 +61,16 @@ __all__ = [
     "FORMAT",
     "TRAINING_KEYS",
     "CheckpointError",
+    "CorruptCheckpointError",
     "actor_payload",
     "check_config_compatible",
     "load_actor",
     "load_checkpoint",
     "load_training_checkpoint",
+    "previous_checkpoint_path",
     "resolve_checkpoint_path",
+    "resolve_policy_checkpoint",
+    "safe_load",
     "save_checkpoint",
 ]
 
@@ -65,11 +88,136 @@ TRAINING_KEYS = (
     "episodes",
 )
 #: Checkpoint names looked for inside a run directory, newest wins.
-RUN_DIR_CANDIDATES = ("checkpoints/final.pt", "checkpoints/last.pt", "final.pt", "last.pt")
+RUN_DIR_CANDIDATES = (
+    "checkpoints/final.pt",
+    "checkpoints/last.pt",
+    "final.pt",
+    "last.pt",
+    "checkpoints/last.prev.pt",
+)
+#: Leaf types a checkpoint may hold (all load under ``weights_only=True``).
+PLAIN_LEAVES = (torch.Tensor, int, float, bool, str, bytes, type(None), torch.dtype, torch.device)
 
 
 class CheckpointError(ValueError):
-    """A checkpoint file is missing, unreadable, of another format or incompatible."""
+    """A checkpoint file is missing, unreadable, of another format, unsafe or incompatible."""
+
+
+class CorruptCheckpointError(CheckpointError):
+    """A checkpoint file is empty, truncated or otherwise not a readable ``torch.save`` file."""
+
+
+#: Phrases of the ``weights_only`` unpickler that mean "a Python object / call", not corruption.
+_UNSAFE_PHRASES = ("Unsupported global", "unrecognized function", "unsupported class", "Can only")
+
+
+def _unsafe_globals(path: Path, exc: Exception) -> str | None:
+    """The Python globals a refused pickle names (``builtins.exec``); ``None``: corrupt file."""
+    found: list[str] = []
+    try:
+        found = list(torch.serialization.get_unsafe_globals_in_checkpoint(str(path)))
+    except Exception:  # legacy (non-zip) or corrupt files; fall back to the loader's message
+        pass
+    msg = str(exc)
+    if not found:
+        found = re.findall(r"GLOBAL (\S+) was not an allowed global", msg)
+    if found:
+        return ", ".join(found)
+    if any(p in msg for p in _UNSAFE_PHRASES):
+        line = next((x for x in msg.splitlines() if any(p in x for p in _UNSAFE_PHRASES)), "")
+        return line.strip().removeprefix("WeightsUnpickler error:").strip()[:200]
+    return None
+
+
+def _detail(exc: BaseException) -> str:
+    """One short line of an exception's message (the weights_only unpickler's own reason)."""
+    lines = [x.strip() for x in str(exc).splitlines() if x.strip()]
+    for i, x in enumerate(lines):
+        if x.endswith("WeightsUnpickler error:") and i + 1 < len(lines):
+            return lines[i + 1][:200]
+    if not lines:
+        return "the file ends early" if isinstance(exc, EOFError) else "no detail"
+    return lines[0].split(". ")[0][:200]
+
+
+def safe_load(
+    path: str | Path, map_location: str | torch.device = "cpu", allow_unsafe: bool = False
+) -> Any:
+    """``torch.load(path, weights_only=True)``; :class:`CheckpointError` naming what is wrong.
+
+    Raises :class:`CorruptCheckpointError` for an empty or unreadable file and
+    :class:`CheckpointError` for a pickle that needs more than tensors and plain containers
+    (naming the global it refers to). ``allow_unsafe=True`` loads such a pickle with the full
+    pickle loader instead (**runs any code the file holds**; for trusted old-format files only).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {str(path)!r} does not exist or is not a file")
+    if path.stat().st_size == 0:
+        raise CorruptCheckpointError(
+            f"checkpoint {str(path)!r} is empty (0 bytes): an interrupted write or copy"
+        )
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        unsafe = _unsafe_globals(path, exc)
+        if unsafe is None:
+            raise CorruptCheckpointError(
+                f"checkpoint {str(path)!r} could not be read (UnpicklingError: {_detail(exc)}); "
+                "truncated, or not a deepsea_rl checkpoint?"
+            ) from None
+        if not allow_unsafe:
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} holds pickled Python objects ({unsafe}) that safe "
+                "loading refuses: not a plain deepsea_rl checkpoint; if it is an old-format "
+                "checkpoint from a source you trust, pass allow_unsafe=true (UNSAFE: runs any "
+                "code the file holds)"
+            ) from None
+    except Exception as exc:  # torch raises many types for corrupt / truncated files
+        if "TorchScript archive" in str(exc):
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} is a TorchScript archive, not a deepsea_rl "
+                "checkpoint (evaluate it as a policy: evaluate.py checkpoint=FILE)"
+            ) from None
+        raise CorruptCheckpointError(
+            f"checkpoint {str(path)!r} could not be read ({type(exc).__name__}: "
+            f"{_detail(exc)}); truncated, or not a deepsea_rl checkpoint?"
+        ) from None
+    warnings.warn(
+        f"allow_unsafe: loading {str(path)!r} with the full pickle loader (runs any code it holds)",
+        stacklevel=2,
+    )
+    try:  # the documented opt-in (allow_unsafe=true), the only full-pickle load in the package
+        return torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as exc:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} could not be read even with allow_unsafe "
+            f"({type(exc).__name__}: {_detail(exc)})"
+        ) from None
+
+
+def _check_plain(obj: Any, where: str) -> None:
+    """Raise ``ValueError`` naming the first entry of ``obj`` that is no plain checkpoint value."""
+    if isinstance(obj, PLAIN_LEAVES) or type(obj) is torch.Size:
+        return
+    if type(obj) in (dict, collections.OrderedDict):
+        for k, v in obj.items():
+            if not isinstance(k, (str, int)):
+                raise ValueError(
+                    f"checkpoint entry {where or '<root>'!r} has a {type(k).__name__} key {k!r}; "
+                    "only str / int keys are stored"
+                )
+            _check_plain(v, f"{where}.{k}" if where else str(k))
+        return
+    if type(obj) in (list, tuple):
+        for i, v in enumerate(obj):
+            _check_plain(v, f"{where}[{i}]")
+        return
+    raise ValueError(
+        f"checkpoint entry {where or '<root>'!r} is a {type(obj).__module__}."
+        f"{type(obj).__qualname__}; checkpoints store only tensors, dict/list/tuple, numbers, "
+        "strings and None (convert it, e.g. OmegaConf.to_container or .state_dict())"
+    )
 
 
 def actor_payload(
@@ -78,28 +226,26 @@ def actor_payload(
     config: dict,
     obs_dim: int = 12,
     action_dim: int = 4,
+    tie_sides: bool = False,
 ) -> dict[str, Any]:
     """The minimal checkpoint dict for ``actor`` (extend it with training state)."""
+    spec = {"obs_dim": obs_dim, "action_dim": action_dim, "hidden": list(hidden)}
+    if tie_sides:  # absent = False: older checkpoints stay valid
+        spec["tie_sides"] = True
     return {
         "format": FORMAT,
         "actor": {k: v.detach().cpu() for k, v in actor.state_dict().items()},
-        "actor_spec": {"obs_dim": obs_dim, "action_dim": action_dim, "hidden": list(hidden)},
+        "actor_spec": spec,
         "config": config,
     }
 
 
-def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Load and validate a checkpoint dict; raise :class:`CheckpointError` naming the problem."""
+def load_checkpoint(
+    path: str | Path, map_location: str | torch.device = "cpu", allow_unsafe: bool = False
+) -> dict[str, Any]:
+    """Load (``weights_only=True``, see :func:`safe_load`) and validate a checkpoint dict."""
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint {str(path)!r} does not exist or is not a file")
-    try:
-        data = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as exc:  # torch raises many types for corrupt files
-        raise CheckpointError(
-            f"checkpoint {str(path)!r} could not be read ({type(exc).__name__}: "
-            f"{exc}); is it a deepsea_rl checkpoint?"
-        ) from None
+    data = safe_load(path, map_location, allow_unsafe=allow_unsafe)
     if not isinstance(data, dict):
         raise CheckpointError(
             f"checkpoint {str(path)!r} holds a {type(data).__name__}, "
@@ -117,36 +263,104 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     return data
 
 
-def load_actor(path: str | Path, map_location: str | torch.device = "cpu") -> TensorDictModule:
+def load_actor(
+    path: str | Path, map_location: str | torch.device = "cpu", allow_unsafe: bool = False
+) -> TensorDictModule:
     """Rebuild the deterministic actor of a checkpoint (``observation -> action``), in eval mode."""
-    data = load_checkpoint(path, map_location)
+    data = load_checkpoint(path, map_location, allow_unsafe=allow_unsafe)
     spec = data["actor_spec"]
+    if not isinstance(spec, dict):
+        raise CheckpointError(f"checkpoint {str(path)!r} actor_spec {spec!r} is no mapping")
+    hidden = spec.get("hidden")
+    if not isinstance(hidden, (list, tuple)) or not all(
+        isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in hidden
+    ):
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} actor_spec.hidden={hidden!r} is no list of layer widths"
+        )
     if spec.get("obs_dim") != 12 or spec.get("action_dim") != 4:
         raise CheckpointError(
             f"checkpoint {str(path)!r} actor has obs_dim={spec.get('obs_dim')} "
             f"action_dim={spec.get('action_dim')}; this env needs 12 and 4"
         )
-    actor = make_actor(spec["obs_dim"], spec["action_dim"], tuple(spec["hidden"]))
+    tie = spec.get("tie_sides", False)
+    if not isinstance(tie, bool):
+        raise CheckpointError(f"checkpoint {str(path)!r} actor_spec.tie_sides={tie!r} is no bool")
+    actor = make_actor(spec["obs_dim"], spec["action_dim"], tuple(spec["hidden"]), tie_sides=tie)
     try:
         actor.load_state_dict(data["actor"])
-    except RuntimeError as exc:
+    except (RuntimeError, TypeError, AttributeError) as exc:
+        detail = " ".join(str(exc).split())[:300]  # torch's message spans lines
         raise CheckpointError(
-            f"checkpoint {str(path)!r} actor weights do not match its actor_spec {spec}: {exc}"
+            f"checkpoint {str(path)!r} actor weights do not match its actor_spec {spec}: {detail}"
         ) from None
     return actor.eval()
 
 
-def save_checkpoint(payload: Mapping[str, Any], path: str | Path) -> Path:
-    """``torch.save`` ``payload`` to ``path`` atomically (temp file + rename); returns the path."""
+def previous_checkpoint_path(path: str | Path) -> Path:
+    """Where :func:`save_checkpoint` keeps the replaced file: ``last.pt`` -> ``last.prev.pt``."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.prev{path.suffix}")
+
+
+def _remove_stale_temps(path: Path) -> None:
+    """Delete temp files of earlier writers of ``path`` that died (e.g. SIGKILL mid-write)."""
+    for tmp in path.parent.glob(f".{path.name}.tmp*"):
+        pid = tmp.name.rsplit(".tmp", 1)[-1]
+        if pid.isdigit() and int(pid) != os.getpid():
+            try:
+                os.kill(int(pid), 0)
+            except ProcessLookupError:
+                tmp.unlink(missing_ok=True)
+            except OSError:  # alive under another user: not ours to remove
+                pass
+
+
+def _fsync_dir(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:  # e.g. platforms without directory fds
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def save_checkpoint(
+    payload: Mapping[str, Any], path: str | Path, keep_previous: bool = False
+) -> Path:
+    """``torch.save`` ``payload`` to ``path`` atomically; returns the path.
+
+    The payload must hold only tensors, plain containers, numbers and strings (``ValueError``
+    naming the first other entry). It is written to a temp file in the same directory, fsynced,
+    then ``os.replace``-d over ``path`` (and the directory fsynced): a crash at any moment leaves
+    either the old or the new complete file. With ``keep_previous`` the replaced file is first
+    renamed to :func:`previous_checkpoint_path` (``last.prev.pt``; two separate files, never
+    hard links); a crash between the two renames leaves only that one, which
+    :func:`resolve_checkpoint_path` and :func:`load_training_checkpoint` then use.
+    """
     path = Path(path)
     missing = [k for k in REQUIRED if k not in payload]
     if missing:
         raise ValueError(f"checkpoint payload lacks {missing}")
+    payload = dict(payload)
+    _check_plain(payload, "")
     path.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale_temps(path)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:
-        torch.save(dict(payload), tmp)
+        with open(tmp, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        if keep_previous and path.is_file():
+            # until the next line, only <name>.prev.pt exists (complete): readers fall back to it
+            os.replace(path, previous_checkpoint_path(path))
         os.replace(tmp, path)
+        _fsync_dir(path.parent)
     finally:
         if tmp.exists():
             tmp.unlink()
@@ -154,7 +368,10 @@ def save_checkpoint(payload: Mapping[str, Any], path: str | Path) -> Path:
 
 
 def resolve_checkpoint_path(path: str | Path) -> Path:
-    """A checkpoint file, or the newest of ``checkpoints/{final,last}.pt`` in a run directory."""
+    """A checkpoint file, or the newest of ``checkpoints/{final,last}.pt`` in a run directory.
+
+    (``checkpoints/last.prev.pt`` counts too; being older, it only wins when the others are gone.)
+    """
     path = Path(path).expanduser()
     if path.is_file():
         return path
@@ -169,12 +386,65 @@ def resolve_checkpoint_path(path: str | Path) -> Path:
     raise CheckpointError(f"checkpoint {str(path)!r} does not exist (neither a file nor a run dir)")
 
 
+#: What a run directory's policy is, for evaluation and export: the best validated actor first.
+POLICY_CANDIDATE = "checkpoints/best.pt"
+
+
+def resolve_policy_checkpoint(path: str | Path) -> Path:
+    """The checkpoint a *policy* spec means: a file as given; in a run directory
+    ``checkpoints/best.pt`` (the best validation score, see :mod:`deepsea_rl.validation`) when
+    it exists, else :func:`resolve_checkpoint_path`'s newest ``final``/``last``. (Resuming
+    training always takes the newest full checkpoint instead.)"""
+    p = Path(path).expanduser()
+    if p.is_dir() and (p / POLICY_CANDIDATE).is_file():
+        return p / POLICY_CANDIDATE
+    return resolve_checkpoint_path(p)
+
+
 def load_training_checkpoint(
-    path: str | Path, map_location: str | torch.device = "cpu"
+    path: str | Path, map_location: str | torch.device = "cpu", allow_unsafe: bool = False
 ) -> tuple[Path, dict[str, Any]]:
-    """``(file, data)`` of a resumable checkpoint (file or run dir); ``CheckpointError`` if not."""
-    file = resolve_checkpoint_path(path)
-    data = load_checkpoint(file, map_location)
+    """``(file, data)`` of a resumable checkpoint (file or run dir); ``CheckpointError`` if not.
+
+    If the file is empty, truncated (:class:`CorruptCheckpointError`) or missing, and the
+    previous complete checkpoint kept by ``save_checkpoint(..., keep_previous=True)``
+    (``last.prev.pt``) exists, that one is used instead, with a warning naming both; ``file`` is
+    the one used.
+    """
+    given = Path(path).expanduser()
+    prev = previous_checkpoint_path(given)
+    if given.suffix == ".pt" and not given.exists() and prev.is_file():
+        # a crash between save_checkpoint's two renames leaves only <name>.prev.pt
+        warnings.warn(
+            f"checkpoint {str(given)!r} does not exist; resuming from the previous complete "
+            f"checkpoint {str(prev)!r} instead",
+            stacklevel=2,
+        )
+        given = prev
+    file = resolve_checkpoint_path(given)
+    if given.is_dir() and file.name.endswith(".prev.pt"):
+        warnings.warn(
+            f"run directory {str(given)!r} holds no last.pt or final.pt; resuming from the "
+            f"previous complete checkpoint {str(file)!r}",
+            stacklevel=2,
+        )
+    try:
+        data = load_checkpoint(file, map_location, allow_unsafe=allow_unsafe)
+    except CorruptCheckpointError as err:
+        prev = previous_checkpoint_path(file)
+        if file.name.endswith(".prev.pt") or not prev.is_file():
+            raise
+        try:
+            data = load_checkpoint(prev, map_location, allow_unsafe=allow_unsafe)
+        except CheckpointError as prev_err:
+            raise CheckpointError(
+                f"{err}; the previous checkpoint failed too: {prev_err}"
+            ) from None
+        warnings.warn(
+            f"{err}; resuming from the previous complete checkpoint {str(prev)!r} instead",
+            stacklevel=2,
+        )
+        file = prev
     training = data.get("training")
     if not isinstance(training, dict):
         raise CheckpointError(

@@ -10,21 +10,25 @@ by their label: the n of the n-step update read from the checkpoint's training c
 (``metrics.json`` ``meta.nstep``), unless ``--labels`` gives one (a comma list aligned with the
 directories; an empty item keeps the config's n). Within a group, each run is one training
 seed. Per group and metric the outputs give every seed's value, mean, std, IQM and 95 %
-bootstrap confidence intervals (percentile, ``--reps`` resamples of the runs; stratified per
-direction for the multi-directional completion, as in rliable), and the difference of each
-group's mean to the ``--baseline`` group with its bootstrap CI, so "n = 5 beats n = 1" is shown
-rather than assumed. Writes ``comparison.json``, ``comparison.md``, ``comparison.csv`` and
-``metric_vs_n.png`` into ``--out``.
+confidence intervals from rliable's stratified bootstrap (percentile, ``--reps`` resamples of
+the runs, stratified per direction for the multi-directional completion), the difference of each
+group's mean to the ``--baseline`` group with its bootstrap CI and rliable's probability of
+improvement over the baseline, so "n = 5 beats n = 1" is shown rather than assumed. Writes
+``comparison.json``, ``comparison.md``, ``comparison.csv`` and ``metric_vs_n.png`` into ``--out``.
+
+The statistics need the optional extra ``study`` (``pip install -e '.[study]'``: rliable).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
+import functools
 import json
 import math
 import sys
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -41,10 +45,15 @@ from deepsea_rl.report import (
 
 __all__ = [
     "METRICS",
+    "HIGHER_IS_BETTER",
     "CompareError",
     "iqm",
+    "interval_estimates",
     "stratified_bootstrap_ci",
     "difference_ci",
+    "probability_of_improvement",
+    "performance_profile",
+    "extract_metric",
     "load_run",
     "compare_runs",
     "render_comparison",
@@ -52,12 +61,17 @@ __all__ = [
     "main",
 ]
 
-#: metric name -> (path in metrics.json, label, unit). ``multidir_completion`` is per direction.
+#: metric name -> (path in metrics.json, label, unit). ``multidir_completion`` is per direction;
+#: names ending in ``completion`` are rates (shown in %). ``s_tight_*``: the tight S path (SPEC
+#: §6, beyond the paper: no paper values).
 METRICS: dict[str, tuple[tuple[str, ...], str, str]] = {
     "straight_deviation": (("straight", "deviation"), "straight dev.", "m"),
     "straight_speed": (("straight", "average_speed"), "straight speed", "m/s"),
     "s_deviation": (("s_path", "deviation"), "S dev.", "m"),
     "s_speed": (("s_path", "average_speed"), "S speed", "m/s"),
+    "s_tight_completion": (("s_tight", "completion_rate"), "tight-S completion", ""),
+    "s_tight_deviation": (("s_tight", "deviation"), "tight-S dev.", "m"),
+    "s_tight_speed": (("s_tight", "average_speed"), "tight-S speed", "m/s"),
     "obstacle_completion": (("obstacles", "completion_rate"), "OPE completion", ""),
     "multidir_completion": (
         ("multidir", "completion_rate", "per_direction"),
@@ -78,11 +92,64 @@ class CompareError(ValueError):
 
 
 # --------------------------------------------------------------------------------------------
-# statistics (numpy)
+# statistics (rliable: Agarwal et al. 2021, "Deep RL at the edge of the statistical precipice")
 # --------------------------------------------------------------------------------------------
+RLIABLE_HINT = (
+    "the run statistics use rliable (stratified bootstrap): pip install -e '.[study]' "
+    "(rliable, with pandas<3 for its arch dependency)"
+)
+
+#: metric name -> whether larger is better (``None``: no direction, e.g. a speed near a target).
+#: Probabilities of improvement and claim verdicts need a direction.
+HIGHER_IS_BETTER: dict[str, bool | None] = {
+    "straight_deviation": False,
+    "straight_speed": None,
+    "s_deviation": False,
+    "s_speed": None,
+    "s_tight_completion": True,
+    "s_tight_deviation": False,
+    "s_tight_speed": None,
+    "obstacle_completion": True,
+    "multidir_completion": True,
+}
+
+
+@functools.lru_cache(maxsize=1)
+def _rliable() -> tuple[Any, Any]:
+    """``(rliable.library, rliable.metrics)``; :class:`CompareError` naming the extra if absent."""
+    try:
+        from rliable import library, metrics
+    except ImportError as err:  # optional extra `study`
+        raise CompareError(f"{RLIABLE_HINT} ({err})") from None
+    import logging
+
+    # rliable logs one absl INFO line per bootstrap ("Calculating estimates for ..."), which a
+    # Hydra job's root logger would print
+    logging.getLogger("absl").setLevel(logging.WARNING)
+    return library, metrics
+
+
+@contextlib.contextmanager
+def _seeded(seed: int) -> Iterator[None]:
+    """rliable's bootstrap draws from NumPy's global RNG: seed it here, restore it after."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
+def _as_2d(scores: Any) -> np.ndarray:
+    """``[R runs, K tasks]`` float array (a 1-d array is ``R`` runs of one task)."""
+    s = np.asarray(scores, dtype=np.float64)
+    return s[:, None] if s.ndim == 1 else s.reshape(len(s), -1)
+
+
 def iqm(scores: np.ndarray) -> float:
-    """Interquartile mean of all entries: mean of the middle 50 % (rliable / scipy
-    ``trim_mean(x, 0.25)``: ``floor(0.25 n)`` values dropped at each end)."""
+    """Interquartile mean of the finite entries: rliable's ``aggregate_iqm`` (scipy
+    ``trim_mean(x, 0.25)``: ``floor(0.25 n)`` values dropped at each end), in plain NumPy because
+    it runs once per bootstrap resample (scipy's wrapper costs 25x more)."""
     x = np.sort(np.asarray(scores, dtype=np.float64).ravel())
     x = x[np.isfinite(x)]
     if x.size == 0:
@@ -92,16 +159,31 @@ def iqm(scores: np.ndarray) -> float:
 
 
 def _mean(scores: np.ndarray) -> float:
+    """Mean of the finite entries (rliable's ``aggregate_mean`` when every run has every task)."""
     x = np.asarray(scores, dtype=np.float64)
     x = x[np.isfinite(x)]
     return float(x.mean()) if x.size else float("nan")
 
 
-def _resample(scores: np.ndarray, rng: np.random.Generator, reps: int) -> np.ndarray:
-    """``[reps, R, K]`` resamples of the ``R`` runs, independently per task column."""
-    r, k = scores.shape
-    idx = rng.integers(0, r, size=(reps, r, k))
-    return scores[idx, np.arange(k)[None, None, :]]
+def _interval(
+    data: np.ndarray | tuple[np.ndarray, ...],
+    func: Callable[..., Any],
+    reps: int,
+    alpha: float,
+    seed: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(point, low, high)`` arrays of ``func`` with rliable's percentile stratified bootstrap.
+
+    ``data``: one ``[R, K]`` array (runs resampled with replacement within each task column) or
+    a tuple of them (each resampled independently, for two-group statistics).
+    """
+    library, _ = _rliable()
+    with _seeded(seed):
+        point, ci = library.get_interval_estimates(
+            {"x": data}, func, reps=reps, confidence_interval_size=1.0 - alpha
+        )
+    ci = np.asarray(ci["x"], dtype=np.float64).reshape(2, -1)
+    return np.atleast_1d(np.asarray(point["x"], dtype=np.float64)), ci[0], ci[1]
 
 
 def stratified_bootstrap_ci(
@@ -111,46 +193,127 @@ def stratified_bootstrap_ci(
     alpha: float = 0.05,
     seed: int = 0,
 ) -> tuple[float, float, float]:
-    """``(point, low, high)``: percentile bootstrap CI of ``statistic`` over runs.
+    """``(point, low, high)``: rliable's stratified-bootstrap percentile CI of ``statistic``.
 
     Args:
         scores: ``[R runs, K tasks]`` (a 1-d array is one task). Each task column resamples its
-            ``R`` runs with replacement independently (rliable's stratified bootstrap).
+            ``R`` runs with replacement independently (rliable's ``StratifiedBootstrap``).
         statistic: maps a ``[R, K]`` array to a float (default: mean of the finite entries).
-        reps: bootstrap resamples; alpha: 1 - confidence level.
+        reps: bootstrap resamples; alpha: 1 - confidence level; seed: seeds the resampling.
 
     With a single run the interval collapses to the point value.
     """
-    s = np.asarray(scores, dtype=np.float64)
-    if s.ndim == 1:
-        s = s[:, None]
-    point = statistic(s)
+    s = _as_2d(scores)
     if s.shape[0] < 2:
+        point = float(statistic(s))
         return point, point, point
-    rng = np.random.default_rng(seed)
-    boot = np.array([statistic(b) for b in _resample(s, rng, reps)])
-    boot = boot[np.isfinite(boot)]
-    if boot.size == 0:
-        return point, float("nan"), float("nan")
-    lo, hi = np.quantile(boot, [alpha / 2, 1 - alpha / 2])
-    return point, float(lo), float(hi)
+    p, lo, hi = _interval(s, lambda x: np.array([statistic(x)]), reps, alpha, seed)
+    return float(p[0]), float(lo[0]), float(hi[0])
+
+
+def interval_estimates(
+    scores: np.ndarray, reps: int = 2000, alpha: float = 0.05, seed: int = 0
+) -> dict[str, Any]:
+    """Mean and IQM of ``[R runs, K tasks]`` scores with 95 % stratified-bootstrap CIs (one
+    rliable bootstrap for both): ``{"mean", "ci95", "iqm", "iqm_ci95"}``."""
+    s = _as_2d(scores)
+    if s.shape[0] < 2:
+        m, q = _mean(s), iqm(s)
+        return {"mean": m, "ci95": [m, m], "iqm": q, "iqm_ci95": [q, q]}
+    p, lo, hi = _interval(s, lambda x: np.array([_mean(x), iqm(x)]), reps, alpha, seed)
+    return {
+        "mean": float(p[0]),
+        "ci95": [float(lo[0]), float(hi[0])],
+        "iqm": float(p[1]),
+        "iqm_ci95": [float(lo[1]), float(hi[1])],
+    }
 
 
 def difference_ci(
-    a: np.ndarray, b: np.ndarray, reps: int = 2000, alpha: float = 0.05, seed: int = 0
+    a: np.ndarray,
+    b: np.ndarray,
+    reps: int = 2000,
+    alpha: float = 0.05,
+    seed: int = 0,
+    statistic: Callable[[np.ndarray], float] = _mean,
 ) -> tuple[float, float, float]:
-    """``(mean(a) - mean(b), low, high)``: bootstrap CI resampling each group's runs (rows)."""
-    a = np.asarray(a, dtype=np.float64).reshape(len(a), -1)
-    b = np.asarray(b, dtype=np.float64).reshape(len(b), -1)
-    point = _mean(a) - _mean(b)
+    """``(stat(a) - stat(b), low, high)``: each group's runs resampled independently and
+    stratified per task (rliable's ``StratifiedIndependentBootstrap``)."""
+    a, b = _as_2d(a), _as_2d(b)
+    point = float(statistic(a) - statistic(b))
     if len(a) < 2 and len(b) < 2:
         return point, point, point
-    rng = np.random.default_rng(seed)
-    ra = _resample(a, rng, reps).reshape(reps, -1)
-    rb = _resample(b, rng, reps).reshape(reps, -1)
-    diff = np.nanmean(ra, axis=1) - np.nanmean(rb, axis=1)
-    lo, hi = np.quantile(diff[np.isfinite(diff)], [alpha / 2, 1 - alpha / 2])
-    return point, float(lo), float(hi)
+    p, lo, hi = _interval(
+        (a, b), lambda x, y: np.array([statistic(x) - statistic(y)]), reps, alpha, seed
+    )
+    return float(p[0]), float(lo[0]), float(hi[0])
+
+
+def _poi(x: np.ndarray, y: np.ndarray) -> float:
+    """rliable's probability of improvement: per task P(X > Y) + P(X = Y) / 2 (the Mann-Whitney
+    U statistic over ``n_x n_y``, as ``rliable.metrics.probability_of_improvement`` computes it
+    with scipy), averaged over tasks; NaN runs dropped. Vectorised: it runs per resample."""
+    probs = []
+    for k in range(x.shape[1]):
+        xk, yk = x[:, k][np.isfinite(x[:, k])], y[:, k][np.isfinite(y[:, k])]
+        if xk.size and yk.size:
+            d = xk[:, None] - yk[None, :]
+            probs.append(float((d > 0).mean() + 0.5 * (d == 0).mean()))
+    return float(np.mean(probs)) if probs else float("nan")
+
+
+def probability_of_improvement(
+    x: np.ndarray,
+    y: np.ndarray,
+    higher_is_better: bool = True,
+    reps: int = 2000,
+    alpha: float = 0.05,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """``(P(X better than Y), low, high)``: rliable's probability of improvement (Mann-Whitney
+    U per task, averaged over tasks) with its stratified independent-bootstrap CI.
+
+    ``x``, ``y``: ``[runs, tasks]`` scores of two groups (the run counts may differ). With
+    ``higher_is_better=False`` (deviations), "better" is smaller.
+    """
+    x, y = _as_2d(x), _as_2d(y)
+    if x.shape[1] != y.shape[1]:
+        raise CompareError(f"groups have {x.shape[1]} and {y.shape[1]} tasks; they must match")
+    if not higher_is_better:
+        x, y = -x, -y
+    point = _poi(x, y)
+    if len(x) < 2 and len(y) < 2:
+        return point, point, point
+    p, lo, hi = _interval((x, y), lambda a, b: np.array([_poi(a, b)]), reps, alpha, seed)
+    return float(p[0]), float(lo[0]), float(hi[0])
+
+
+def performance_profile(
+    score_dict: Mapping[str, np.ndarray],
+    taus: Sequence[float] | np.ndarray,
+    reps: int = 2000,
+    alpha: float = 0.05,
+    seed: int = 0,
+) -> dict[str, dict[str, list[float]]]:
+    """rliable score distributions: per group, the fraction of (run, task) scores above each
+    ``tau`` with its stratified-bootstrap CI: ``{group: {"tau", "profile", "low", "high"}}``."""
+    library, _ = _rliable()
+    taus = np.asarray(taus, dtype=np.float64)
+    out: dict[str, dict[str, list[float]]] = {}
+    for key, scores in score_dict.items():
+        s = _as_2d(scores)
+        with _seeded(seed):
+            prof, ci = library.create_performance_profile(
+                {key: s}, taus, reps=reps, confidence_interval_size=1.0 - alpha
+            )
+        ci = np.asarray(ci[key], dtype=np.float64).reshape(2, -1)
+        out[key] = {
+            "tau": taus.tolist(),
+            "profile": np.asarray(prof[key], dtype=np.float64).tolist(),
+            "low": ci[0].tolist(),
+            "high": ci[1].tolist(),
+        }
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -164,6 +327,31 @@ def _get(d: Any, path: Sequence[str]) -> Any:
     return d
 
 
+def extract_metric(metrics: Mapping[str, Any], name: str) -> tuple[np.ndarray, list[str]] | None:
+    """``(task values, task names)`` of one metric in a ``metrics.json`` dict, or ``None``.
+
+    ``name`` is a :data:`METRICS` key or a dotted path into ``metrics.json`` (e.g.
+    ``obstacles.collision_rate``). A scalar is one task (named ``""``); a per-direction mapping
+    (``{"per_direction": {...}}`` or the mapping itself) gives one task per direction, ordered as
+    ``multidir.directions_deg``. Missing values are NaN.
+    """
+    keys = METRICS[name][0] if name in METRICS else tuple(name.split("."))
+    v = _get(metrics, keys)
+    if isinstance(v, Mapping) and isinstance(v.get("per_direction"), Mapping):
+        v = v["per_direction"]
+    if isinstance(v, Mapping):
+        dirs = [f"{d:g}" for d in _get(metrics, (keys[0], "directions_deg")) or []]
+        if not dirs or not set(dirs) <= set(map(str, v)):
+            dirs = [str(k) for k in v]
+        vals = [v.get(d) for d in dirs]
+        if not all(x is None or isinstance(x, (int, float)) for x in vals):
+            return None
+        return np.array([np.nan if x is None else x for x in vals], dtype=np.float64), dirs
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    return np.array([v], dtype=np.float64), [""]
+
+
 def load_run(directory: str | Path) -> dict[str, Any]:
     """``{"dir", "nstep", "train_seed", "test_seed", "trials", "values": {metric: array}}``."""
     directory = Path(directory)
@@ -172,19 +360,26 @@ def load_run(directory: str | Path) -> dict[str, Any]:
         raise CompareError(f"{str(directory)!r} has no metrics.json (not an evaluate.py output)")
     try:
         metrics = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise CompareError(f"{str(path)!r} is not valid JSON: {err}") from None
+    if not isinstance(metrics, dict) or not isinstance(metrics.get("meta", {}), dict):
+        raise CompareError(
+            f"{str(path)!r} is not an evaluate.py metrics.json (expected an object with a 'meta' "
+            f"object, got {type(metrics).__name__})"
+        )
     meta = metrics.get("meta", {})
     values: dict[str, np.ndarray] = {}
-    for name, (keys, _, _) in METRICS.items():
-        v = _get(metrics, keys)
-        if isinstance(v, Mapping):  # per-direction dict
-            dirs = [f"{d:g}" for d in _get(metrics, ("multidir", "directions_deg")) or []]
-            v = [v.get(d) for d in dirs] if dirs else list(v.values())
-            values[name] = np.array([np.nan if x is None else x for x in v], dtype=np.float64)
-            values[name + "_directions"] = np.array(dirs, dtype=object)
-        elif v is not None:
-            values[name] = np.array([v], dtype=np.float64)
+    for name in METRICS:
+        got = extract_metric(metrics, name)
+        if got is None:
+            continue
+        values[name] = got[0]
+        if len(got[1]) > 1:
+            values[name + "_directions"] = np.array(got[1], dtype=object)
+    if not values:
+        raise CompareError(
+            f"{str(path)!r} holds none of the compared metrics ({', '.join(METRICS)})"
+        )
     return {
         "dir": str(directory),
         "nstep": meta.get("nstep"),
@@ -274,17 +469,16 @@ def compare_runs(
             if s is None:
                 continue
             per_run = np.nanmean(s, axis=1)
-            mean, mlo, mhi = stratified_bootstrap_ci(s, _mean, reps, seed=seed)
-            iq, ilo, ihi = stratified_bootstrap_ci(s, iqm, reps, seed=seed)
+            est = interval_estimates(s, reps, seed=seed)
             m: dict[str, Any] = {
                 "values": per_run.tolist(),
-                "mean": mean,
+                "mean": est["mean"],
                 "std": float(np.std(per_run, ddof=1)) if len(per_run) > 1 else None,
                 "min": float(np.nanmin(per_run)),
                 "max": float(np.nanmax(per_run)),
-                "ci95": [mlo, mhi],
-                "iqm": iq,
-                "iqm_ci95": [ilo, ihi],
+                "ci95": est["ci95"],
+                "iqm": est["iqm"],
+                "iqm_ci95": est["iqm_ci95"],
             }
             if s.shape[1] > 1:
                 dirs = group[0]["values"].get(metric + "_directions")
@@ -297,6 +491,10 @@ def compare_runs(
                 if b is not None and b.shape[1] == s.shape[1]:
                     d, dlo, dhi = difference_ci(s, b, reps, seed=seed)
                     m["diff_vs_baseline"] = {"mean": d, "ci95": [dlo, dhi]}
+                    better = HIGHER_IS_BETTER.get(metric)
+                    if better is not None:
+                        p, plo, phi = probability_of_improvement(s, b, better, reps, seed=seed)
+                        m["poi_vs_baseline"] = {"p": p, "ci95": [plo, phi]}
             entry["metrics"][metric] = m
         out_groups[lab] = entry
     return jsonable(
@@ -326,6 +524,10 @@ def _fmt(m: Mapping[str, Any] | None, pct: bool = False, digits: int = 3) -> str
     if lo is not None and hi is not None and m.get("std") is not None:
         text += f" [{scale * lo:.{d}f}, {scale * hi:.{d}f}]"
     return text + unit
+
+
+def _num2(v: Any) -> str:
+    return "–" if v is None else f"{v:.2f}"
 
 
 def _group_name(lab: str, g: Mapping[str, Any]) -> str:
@@ -384,6 +586,22 @@ def render_comparison(cmp: Mapping[str, Any]) -> str:
         )
     out += [markdown_table(header, rows), ""]
 
+    tight = [m for m in METRICS if m.startswith("s_tight_")]
+    tight_groups = {lab: g for lab, g in groups.items() if any(m in g["metrics"] for m in tight)}
+    if tight_groups:
+        out += ["## Tight S path (`s_tight`, beyond the paper)", ""]
+        out.append("y = 10 sin(2π x / 50) m, min radius 6.3 m; the paper has no values for it.")
+        out.append("")
+        header = ["controller"] + [
+            METRICS[m][1] + (f" ({METRICS[m][2]})" if METRICS[m][2] else "") for m in tight
+        ]
+        rows = [
+            [_group_name(lab, g)]
+            + [_fmt(g["metrics"].get(m), pct=m.endswith("completion")) for m in tight]
+            for lab, g in tight_groups.items()
+        ]
+        out += [markdown_table(header, rows), ""]
+
     md_groups = {lab: g for lab, g in groups.items() if "multidir_completion" in g["metrics"]}
     if md_groups:
         first = next(iter(md_groups.values()))["metrics"]["multidir_completion"]
@@ -437,11 +655,36 @@ def render_comparison(cmp: Mapping[str, Any]) -> str:
     if diffs:
         out += [f"## Difference to {_group_name(base, groups[base])}", ""]
         out.append(
-            "Mean difference [95 % bootstrap CI]; * = the CI excludes 0. Completion in "
+            "Mean difference [95 % stratified-bootstrap CI]; * = the CI excludes 0. Completion in "
             "percentage points."
         )
         out.append("")
         out += [markdown_table(["controller"] + [METRICS[m][1] for m in METRICS], diffs), ""]
+    directed = [m for m in METRICS if HIGHER_IS_BETTER.get(m) is not None]
+    pois = []
+    for lab, g in groups.items():
+        if lab == base:
+            continue
+        cells = []
+        for metric in directed:
+            poi = g["metrics"].get(metric, {}).get("poi_vs_baseline")
+            if poi is None or poi.get("p") is None:
+                cells.append("–")
+                continue
+            lo, hi = poi["ci95"]
+            sig = " *" if lo is not None and lo > 0.5 else ""
+            cells.append(f"{poi['p']:.2f} [{_num2(lo)}, {_num2(hi)}]{sig}")
+        if any(c != "–" for c in cells):
+            pois.append([_group_name(lab, g), *cells])
+    if pois:
+        out += [f"## Probability of improvement over {_group_name(base, groups[base])}", ""]
+        out.append(
+            "rliable's P(this group's run beats a baseline run) per task (Mann-Whitney U), "
+            "averaged over tasks [95 % stratified-bootstrap CI]; for deviations a run beats "
+            "another with a smaller value; * = the CI lies above 0.5."
+        )
+        out.append("")
+        out += [markdown_table(["controller"] + [METRICS[m][1] for m in directed], pois), ""]
     out += ["## Runs", ""]
     for lab, g in groups.items():
         out.append(
@@ -573,12 +816,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="bootstrap RNG seed")
     args = parser.parse_args(argv)
     labels = args.labels.split(",") if args.labels is not None else None
+    out = Path(args.out)
     try:
+        if out.exists() and not out.is_dir():
+            raise CompareError(f"--out {str(out)!r} exists and is not a directory")
         cmp = compare_runs(args.dirs, labels, args.baseline, args.reps, args.seed)
     except CompareError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "comparison.json", cmp)
     write_comparison_csv(out / "comparison.csv", cmp)

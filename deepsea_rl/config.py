@@ -116,6 +116,7 @@ class RobotParams:
         _check_positive(self, "track_gap", "safety_distance", allow_zero=True)
         if not _is_int(self.substeps) or self.substeps < 1:
             raise ValueError(f"RobotParams.substeps must be an integer >= 1, got {self.substeps!r}")
+        _check_positive(self, "xi_low", "xi_high")  # numbers first: a string cannot be compared
         if not 0.0 < self.xi_low <= self.xi_high <= 1.0:
             raise ValueError(
                 f"RobotParams.xi_low/xi_high must satisfy 0 < xi_low <= xi_high <= 1, "
@@ -252,6 +253,7 @@ class ScenarioConfig:
             raise ValueError(
                 f"ScenarioConfig.num_obstacles must be an integer >= 0, got {self.num_obstacles!r}"
             )
+        _check_positive(self, "ope_probability", allow_zero=True)
         if not 0.0 <= self.ope_probability <= 1.0:
             raise ValueError(
                 f"ScenarioConfig.ope_probability must be in [0, 1], got {self.ope_probability!r}"
@@ -277,6 +279,9 @@ class EnvConfig:
     max_steps: int = 600  # control steps before timeout (Eq. 15 case 1)
     timeout_is_terminal: bool = True  # paper default (Eq. 18); False = truncation, bootstrapped
     detection_radius: float = 30.0  # m, only obstacles closer than this are observed
+    # [R] a path's target also moves on once the robot has passed it (LOS switching), not only
+    # within L/2 of it (SPEC §6). False = SPEC literal: a missed waypoint must be circled back to.
+    waypoint_pass_switch: bool = True
     robot: RobotParams = field(default_factory=RobotParams)
     soil: SoilParams = field(default_factory=SoilParams)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
@@ -300,6 +305,7 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.max_steps must be an integer >= 1, got {self.max_steps!r}")
         _check_positive(self, "detection_radius")
         _check_bool(self, "timeout_is_terminal")
+        _check_bool(self, "waypoint_pass_switch")
         self.robot = _from_mapping(RobotParams, self.robot, "robot")
         self.soil = _from_mapping(SoilParams, self.soil, "soil")
         self.noise = _from_mapping(NoiseConfig, self.noise, "noise")

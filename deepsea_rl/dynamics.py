@@ -16,6 +16,7 @@ torch.Size([1, 20])
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -334,12 +335,29 @@ def simulate(
         (rad), ``speed`` (m/s), ``yaw_rate`` (rad/s), ``wheel_speed`` and ``slip`` ``[..., 4]``:
         values at the end of each control step.
     """
-    params = params or DynamicsParams()
-    cmd = torch.as_tensor(wheel_commands)
+    params = DynamicsParams() if params is None else params
+    if not isinstance(params, DynamicsParams):
+        raise ValueError(f"params must be a DynamicsParams, got {type(params).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if isinstance(explicit_substeps, bool) or not isinstance(explicit_substeps, numbers.Integral):
+        raise ValueError(f"explicit_substeps must be an integer >= 0, got {explicit_substeps!r}")
+    if explicit_substeps < 0:
+        raise ValueError(f"explicit_substeps must be an integer >= 0, got {explicit_substeps!r}")
+    try:
+        cmd = torch.as_tensor(wheel_commands)
+    except (TypeError, ValueError, RuntimeError):
+        raise ValueError(
+            f"wheel_commands must be a [batch, 4] array of numbers, got {wheel_commands!r}"
+        ) from None
+    if cmd.dtype == torch.bool or cmd.is_complex():
+        raise ValueError(f"wheel_commands must be real numbers, got dtype {cmd.dtype}")
     if not cmd.is_floating_point():
         cmd = cmd.float()
-    if cmd.ndim != 2 or cmd.shape[-1] != 4:
-        raise ValueError(f"wheel_commands must have shape [batch, 4], got {tuple(cmd.shape)}")
+    if cmd.ndim != 2 or cmd.shape[-1] != 4 or cmd.shape[0] < 1:
+        raise ValueError(
+            f"wheel_commands must have shape [batch, 4] with batch >= 1, got {tuple(cmd.shape)}"
+        )
     if not torch.isfinite(cmd).all():
         raise ValueError("wheel_commands contains NaN or inf")
     if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):

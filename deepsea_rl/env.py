@@ -11,6 +11,10 @@ the timeout when ``EnvConfig.timeout_is_terminal`` (the paper's choice, Eq. 18).
 
 from __future__ import annotations
 
+import logging
+import numbers
+import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -38,6 +42,8 @@ from deepsea_rl.scenarios import KIND_IDS, Layout, sample_layouts
 
 __all__ = ["MiningEnv", "StepConstants", "make_env", "observe", "transition", "true_geometry"]
 
+_log = logging.getLogger(__name__)
+
 REWARD_TERMS = ("r_tf", "r_v", "r_oa", "r_slip")
 EVENTS = ("goal", "collision", "timeout")
 
@@ -53,6 +59,7 @@ class StepConstants:
     collision_radius: float  # m, R_eff
     safety_radius: float  # m, R_eff + D_safe
     timeout_is_terminal: bool
+    waypoint_pass_switch: bool = True
 
     @classmethod
     def from_config(cls, cfg: EnvConfig, physics: PhysicsConstants) -> StepConstants:
@@ -65,6 +72,7 @@ class StepConstants:
             collision_radius=r.effective_radius,
             safety_radius=r.effective_radius + r.safety_distance,
             timeout_is_terminal=cfg.timeout_is_terminal,
+            waypoint_pass_switch=cfg.waypoint_pass_switch,
         )
 
 
@@ -109,6 +117,28 @@ def observe(
     v_left = robot.speed - robot.yaw_rate * hb
     v_right = robot.speed + robot.yaw_rate * hb
     return build_observation(d_rt, d_ro, phi_rt, phi_ro, v_left, v_right, acc_x, acc_w, robot.slip)
+
+
+def passed_waypoint(
+    x: torch.Tensor, y: torch.Tensor, waypoints: torch.Tensor, waypoint: torch.Tensor
+) -> torch.Tensor:
+    """[B] bool: the robot at ``(x, y)`` (m) is past its current waypoint ``k``.
+
+    "Past" means beyond the line through ``w_k`` perpendicular to the bisector of the path's
+    incoming (``w_{k-1} -> w_k``; none for ``k = 0``) and outgoing (``w_k -> w_{k+1}``) segment
+    directions, the usual switching rule of waypoint (LOS) guidance. A U-turn (opposite
+    directions) gives a zero normal: never "past", only reaching switches there. Callers mask
+    the last waypoint (it has no outgoing segment and must be reached).
+    """
+    rows = torch.arange(waypoints.shape[0], device=waypoints.device)
+    last = waypoints.shape[1] - 1
+    cur = waypoints[rows, waypoint]
+    out_dir = waypoints[rows, (waypoint + 1).clamp(max=last)] - cur
+    in_dir = cur - waypoints[rows, (waypoint - 1).clamp(min=0)]
+    out_dir = out_dir / out_dir.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    in_dir = in_dir / in_dir.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    normal = out_dir + in_dir
+    return (x - cur[:, 0]) * normal[:, 0] + (y - cur[:, 1]) * normal[:, 1] > 1e-6
 
 
 def transition(
@@ -159,10 +189,25 @@ def transition(
     out["terminated"] = terminated
     out["done"] = terminated | timeout
     out["terminal"] = terminated | (timeout & c.timeout_is_terminal)
-    reached = (d_rt <= c.reward.goal_radius) & ~final & ~timeout
+    reached = d_rt <= c.reward.goal_radius
+    if c.waypoint_pass_switch:  # [R] beyond SPEC §6's "within L/2": see EnvConfig
+        reached = reached | passed_waypoint(new.x, new.y, waypoints, waypoint)
+    reached = reached & ~final & ~timeout
     waypoint = waypoint + reached.long()
     obs = observe(new, acc_x, acc_w, waypoints[rows, waypoint], obstacles, mask, noise, c)
     return new, out, d_rt, d_ro, waypoint, steps, obs
+
+
+def check_device(device: torch.device | str) -> torch.device:
+    """``torch.device(device)``; ``ValueError`` naming a bad or unavailable device."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as err:
+        detail = str(err).splitlines()[0][:80] if str(err) else type(err).__name__
+        raise ValueError(f"unknown torch device {device!r} ({detail})") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r} requested but CUDA is not available")
+    return dev
 
 
 class MiningEnv(EnvBase):
@@ -175,8 +220,15 @@ class MiningEnv(EnvBase):
         fixed_layout: if given, env ``i`` always resets to row ``i`` of this layout (used by the
             evaluation protocols); its batch size must equal ``config.num_envs``.
         compile_step: wrap the pure transition (physics, geometry, reward, observation) in
-            ``torch.compile`` (fused CPU kernels; first step compiles for ~30-60 s). Distinct from
-            TorchRL's own ``compile=`` env argument, which compiles the whole ``EnvBase.step``.
+            ``torch.compile`` (fused CPU kernels; the first compiled step compiles for ~2-8 s with
+            a warm inductor cache, 25-100 s cold). ``True``: from the first step; ``"auto"``:
+            after ``compile_after`` eager steps (short runs, e.g. tests, never pay the compile;
+            if compiling fails, e.g. no C++ compiler, it warns and stays eager); ``False``:
+            eager. The compile time is logged (``deepsea_rl.env`` logger, INFO) and kept in
+            :attr:`compile_seconds`. Compiled and eager steps agree to ~1e-5 (float rounding of
+            fused kernels), not bit for bit. Distinct from TorchRL's own ``compile=`` env
+            argument, which compiles the whole ``EnvBase.step``.
+        compile_after: eager steps before ``compile_step="auto"`` compiles.
     """
 
     _batch_locked = True
@@ -188,8 +240,16 @@ class MiningEnv(EnvBase):
         seed: int | None = 0,
         device: torch.device | str = "cpu",
         fixed_layout: Layout | None = None,
-        compile_step: bool = False,
+        compile_step: bool | str = False,
+        compile_after: int = 1000,
     ) -> None:
+        if compile_step not in (True, False, "auto"):
+            raise ValueError(f"compile_step must be True, False or 'auto', got {compile_step!r}")
+        if seed is not None and (
+            isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0
+        ):
+            raise ValueError(f"MiningEnv seed must be an integer >= 0 or None, got {seed!r}")
+        device = check_device(device)
         if config is None:
             config = EnvConfig()
         elif not isinstance(config, EnvConfig):
@@ -208,12 +268,57 @@ class MiningEnv(EnvBase):
         self.constants = PhysicsConstants.from_params(self.params)
         self._constants = StepConstants.from_config(config, self.constants)
         self._transition: Callable[..., tuple] = transition
-        if compile_step:
-            self._transition = torch.compile(transition, dynamic=False)
+        self.compile_step = compile_step
+        self.compile_after = int(compile_after)
+        #: Seconds of the first compiled step (the compilation), None until it ran.
+        self.compile_seconds: float | None = None
+        self._eager_calls = 0
+        self._compiled_pending = False
+        if compile_step is True:
+            self._start_compiled()
         self._generator = torch.Generator(device=self.device)
         self._make_specs()
         self._allocate_state()
         self.set_seed(0 if seed is None else seed)
+
+    # ------------------------------------------------------------------ compiled step
+    def _start_compiled(self) -> None:
+        self._transition = torch.compile(transition, dynamic=False)
+        self._compiled_pending = True  # the next call compiles (timed)
+
+    def _run_transition(self, *args) -> tuple:
+        """``transition(*args)``, eager or compiled per ``compile_step`` (no host sync)."""
+        if not self._compiled_pending:
+            if self.compile_step == "auto" and self._transition is transition:
+                self._eager_calls += 1
+                if self._eager_calls > self.compile_after:
+                    self._start_compiled()
+                    return self._run_transition(*args)
+            return self._transition(*args)
+        start = time.perf_counter()
+        try:
+            out = self._transition(*args)
+        except Exception as exc:  # inductor needs a working C++ toolchain
+            if self.compile_step != "auto":
+                raise
+            warnings.warn(
+                f"MiningEnv: torch.compile of the env step failed ({type(exc).__name__}: "
+                f"{str(exc).splitlines()[0][:200] if str(exc) else ''}); staying eager",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            self._transition = transition
+            self.compile_step = False
+            self._compiled_pending = False
+            return transition(*args)
+        self._compiled_pending = False
+        self.compile_seconds = time.perf_counter() - start
+        _log.info(
+            "MiningEnv: compiled the env step for num_envs=%d in %.1f s",
+            self.batch_size[0],
+            self.compile_seconds,
+        )
+        return out
 
     # ------------------------------------------------------------------ specs and state
     def _make_specs(self) -> None:
@@ -363,7 +468,17 @@ class MiningEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action")
-        if not bool(torch.isfinite(action).all()):
+        if action.shape[-1:] != (4,):  # shapes are host-side: no sync
+            raise ValueError(
+                f"MiningEnv.step needs an action of shape [num_envs, 4] (L1 L2 R1 R2), got "
+                f"{tuple(action.shape)}"
+            )
+        if self.device.type != "cpu":
+            # No host sync on an accelerator: a device-side assert instead of ``bool(...)``.
+            torch._assert_async(
+                torch.isfinite(action).all(), "MiningEnv.step got a non-finite action"
+            )
+        elif not bool(torch.isfinite(action).all()):
             bad = action[~torch.isfinite(action)].flatten()[:4].tolist()
             raise ValueError(
                 f"MiningEnv.step got a non-finite action (values {bad}); actions "
@@ -374,7 +489,7 @@ class MiningEnv(EnvBase):
             n, self.params, self._f_rand, self._generator, device=self.device
         )
         lay = self._layout
-        robot, out, d_rt, d_ro, waypoint, steps, obs = self._transition(
+        robot, out, d_rt, d_ro, waypoint, steps, obs = self._run_transition(
             self._robot,
             action.to(self._robot.x.dtype),
             xi,

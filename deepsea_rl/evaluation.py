@@ -12,7 +12,10 @@ protocol       test set and what is measured
 =============  ==========================================================================
 ``straight``   100 m straight path, waypoints every 10 m: deviation to the line (mean, RMS,
                max), average speed, completion, time to goal (Table 5/6)
-``s_path``     S path ``y = 10 sin(2 pi x / 50)``: the same, deviation to the dense curve
+``s_path``     S path ``y = 10 sin(2 pi x / 100)`` (one full S, min radius 25 m): the same,
+               deviation to the dense curve
+``s_tight``    tight S path ``y = 10 sin(2 pi x / 50)`` (min radius 6.3 m, beyond the paper:
+               0.8 m/s is out of reach, it tests slowing down for sharp turns): the same
 ``obstacles``  OPE layouts (first obstacle on the direct line): completion, collision and
                timeout rates, side chosen to pass the first obstacle, min clearance (Table 5)
 ``multidir``   8 target bearings x ``trials`` OPE-style layouts: completion per direction and
@@ -36,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -50,7 +54,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from deepsea_rl import metrics as M
 from deepsea_rl.config import EnvConfig
-from deepsea_rl.env import EVENTS, REWARD_TERMS, MiningEnv
+from deepsea_rl.env import EVENTS, REWARD_TERMS, MiningEnv, check_device
 from deepsea_rl.scenarios import (
     LAYOUT_FIELDS,
     Layout,
@@ -61,6 +65,7 @@ from deepsea_rl.scenarios import (
 
 __all__ = [
     "PROTOCOLS",
+    "PATH_PROTOCOLS",
     "DIRECTIONS_DEG",
     "EvaluationError",
     "EvalSettings",
@@ -80,7 +85,9 @@ __all__ = [
     "training_nstep",
 ]
 
-PROTOCOLS = ("straight", "s_path", "obstacles", "multidir", "repeat")
+PROTOCOLS = ("straight", "s_path", "s_tight", "obstacles", "multidir", "repeat")
+#: Path-following protocols: each is a ``deepsea_rl.scenarios.TEST_PATHS`` entry of that name.
+PATH_PROTOCOLS = ("straight", "s_path", "s_tight")
 DIRECTIONS_DEG = (-135.0, -90.0, -45.0, 0.0, 45.0, 90.0, 135.0, 180.0)
 #: Share of passes on one side above which the obstacle strategy is called unilateral.
 UNILATERAL_SHARE = 0.9
@@ -116,9 +123,23 @@ class EvalSettings:
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise EvaluationError(f"{name} must be a finite number >= 0, got {value!r}")
-        self.directions_deg = tuple(float(d) for d in self.directions_deg)
+        try:
+            if isinstance(self.directions_deg, str):
+                raise TypeError
+            dirs = tuple(float(d) for d in self.directions_deg)
+        except (TypeError, ValueError):
+            raise EvaluationError(
+                f"directions_deg must be a list of angles in degrees, got {self.directions_deg!r}"
+            ) from None
+        if not all(math.isfinite(d) for d in dirs):
+            raise EvaluationError(f"directions_deg must be finite angles, got {list(dirs)}")
+        self.directions_deg = dirs
         if not self.directions_deg:
             raise EvaluationError("directions_deg must name at least one direction")
+        try:
+            check_device(self.device)
+        except ValueError as err:
+            raise EvaluationError(str(err)) from None
         if not isinstance(self.env, EnvConfig):
             self.env = EnvConfig.from_dict(self.env)
 
@@ -167,7 +188,10 @@ class ProtocolResult:
 # inputs
 # --------------------------------------------------------------------------------------------
 def parse_protocols(value: str | Iterable[str] | None) -> list[str]:
-    """``"all"``/``None`` -> every protocol; ``"straight,s_path"`` or a list -> those, in order."""
+    """``"all"``/``None`` -> every protocol; ``"straight,s_path"`` or a list -> those, in order.
+
+    An empty list or string names no protocol and raises :class:`EvaluationError`.
+    """
     if value is None:
         return list(PROTOCOLS)
     if isinstance(value, str):
@@ -180,7 +204,11 @@ def parse_protocols(value: str | Iterable[str] | None) -> list[str]:
                 f"protocol must be a name, a list or 'all', got {value!r}"
             ) from None
     items = [v for v in items if v]
-    if not items or items == ["all"]:
+    if not items:
+        raise EvaluationError(
+            f"protocol {value!r} names no protocol; choose from {list(PROTOCOLS)} or 'all'"
+        )
+    if items == ["all"]:
         return list(PROTOCOLS)
     unknown = [v for v in items if v not in PROTOCOLS]
     if unknown:
@@ -203,7 +231,7 @@ def _generator(seed: int, name: str) -> torch.Generator:
 def protocol_layouts(name: str, settings: EvalSettings) -> Layout:
     """The fixed test set of protocol ``name`` (CPU; deterministic in ``seed`` and ``trials``)."""
     s, cfg = settings, settings.env
-    if name in ("straight", "s_path"):
+    if name in PATH_PROTOCOLS:
         return path_layouts(
             name,
             s.trials,
@@ -332,7 +360,13 @@ def rollout(
             bind(env)
         for t in range(t_max):
             td.set("layout", layout_td)
-            out = policy(td)
+            try:
+                out = policy(td)
+            except Exception as exc:  # e.g. an export traced for one fixed batch size
+                detail = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
+                raise _policy_error(
+                    policy, f"failed at step {t} on a batch of {n} ({type(exc).__name__}: {detail})"
+                ) from exc
             td = out if isinstance(out, TensorDictBase) else td
             if "action" not in td.keys():
                 raise _policy_error(policy, "wrote no 'action' key")
@@ -621,7 +655,7 @@ def _summarise(
     out = _outcomes(trials)
     out.update(_common(trials))
     robot = settings.env.robot
-    if name in ("straight", "s_path"):
+    if name in PATH_PROTOCOLS:
         ok = trials["success"].astype(bool)
         out.update(
             {
@@ -678,12 +712,14 @@ def _repeat_summary(
 
 
 def reference_path(name: str) -> torch.Tensor:
-    """Reference polyline (m) of a path protocol (the dense S curve, not the 10 m chords)."""
+    """Reference polyline (m) of a path protocol (the dense S curves, not the 10 m chords)."""
     if name == "straight":
         return M.straight_path()
-    if name == "s_path":
-        return M.dense_reference("s")
-    raise EvaluationError(f"protocol {name!r} has no reference path")
+    if name in PATH_PROTOCOLS:
+        return M.dense_reference(name)
+    raise EvaluationError(
+        f"protocol {name!r} has no reference path; choose from {list(PATH_PROTOCOLS)}"
+    )
 
 
 def run_protocol(
@@ -708,7 +744,7 @@ def run_protocol(
         progress = progress_factory(name, int(layout.batch_size[0]), int(layout.max_steps.max()))
     steps = _chunked_rollout(policy, layout.to(settings.device), settings, env_seed, progress)
     steps = steps.to("cpu")
-    reference = reference_path(name) if name in ("straight", "s_path") else None
+    reference = reference_path(name) if name in PATH_PROTOCOLS else None
     trials = trial_metrics(steps, layout, reference, settings.env.robot.control_dt)
     if name == "multidir":
         trials = {
@@ -770,7 +806,7 @@ def settings_from_mapping(cfg: Mapping[str, Any]) -> EvalSettings:
     unknown = sorted(set(test) - known)
     if unknown:
         raise EvaluationError(f"unknown test option(s) {unknown}; known: {sorted(known)}")
-    if "directions_deg" in test:
+    if isinstance(test.get("directions_deg"), list):
         test["directions_deg"] = tuple(test["directions_deg"])
     trials = cfg.get("trials", 500)
     seed = cfg.get("seed", 0)
@@ -907,12 +943,22 @@ def run_evaluation(
     names = parse_protocols(cfg.get("protocol"))
     settings = settings_from_mapping(cfg)
     threads = cfg.get("threads")
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int)):
+        raise EvaluationError(f"threads must be null or an integer >= 1, got {threads!r}")
+    if threads is not None and threads < 1:
+        raise EvaluationError(f"threads must be null or an integer >= 1, got {threads!r}")
+    for key in ("save_rollouts", "figures", "progress"):
+        if not isinstance(cfg.get(key, False), bool):
+            raise EvaluationError(f"{key} must be true or false, got {cfg[key]!r}")
     if threads:
         torch.set_num_threads(int(threads))
     if policy is None:
         policy = load_policy(_policy_spec(cfg), env_config=settings.env)
     policy = policy.to(settings.device)
     info = policy_info(policy)
+    if cfg.get("progress") and info.get("path"):  # which file a run directory resolved to
+        frames = f", {info['frames']} env frames" if "frames" in info else ""
+        print(f"policy: {info['path']}{frames}", file=sys.stderr)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -971,7 +1017,7 @@ def run_evaluation(
                     ),
                 )
             )
-        if "straight" in rts or "s_path" in rts:
+        if any(p in rts for p in PATH_PROTOCOLS):
             jobs.append(
                 (
                     "path_following.png",

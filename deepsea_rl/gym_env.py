@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
@@ -201,6 +202,10 @@ class DeepSeaMiningEnv(gym.Env):
         ``options`` is accepted for API compatibility; no option is supported yet (any key
         raises ``ValueError``).
         """
+        if seed is not None and (
+            isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0
+        ):
+            raise ValueError(f"DeepSeaMiningEnv.reset seed must be an integer >= 0, got {seed!r}")
         super().reset(seed=seed)
         self._check_open()
         if options:

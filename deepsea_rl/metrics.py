@@ -13,9 +13,10 @@ Conventions used throughout:
 * A per-trial mean over zero valid steps is ``NaN`` (so that it can't silently pass as a
   perfect score); a minimum over nothing is ``+inf``.
 
-Reference paths (SPEC.md §6): waypoints every 10 m for the straight 100 m line and the S path
-``y = 10 sin(2 pi x / 50)``; deviations are measured against :func:`dense_reference`, a finely
-sampled version of the true curve, never against the 10 m waypoint chords.
+Reference paths (SPEC.md §6, defined once in :data:`deepsea_rl.scenarios.TEST_PATHS`): waypoints
+every 10 m for the straight 100 m line, the S path ``y = 10 sin(2 pi x / 100)`` and the tight S
+path ``y = 10 sin(2 pi x / 50)``; deviations are measured against :func:`dense_reference`, a
+finely sampled version of the true curve, never against the 10 m waypoint chords.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from deepsea_rl.scenarios import path_waypoints
+from deepsea_rl.scenarios import TEST_PATHS, path_waypoints
 
 __all__ = [
     "masked_mean",
@@ -42,6 +43,7 @@ __all__ = [
     "trajectory_spread",
     "straight_path",
     "s_path",
+    "s_tight",
     "dense_reference",
 ]
 
@@ -491,8 +493,8 @@ def straight_path(
 
 
 def s_path(
-    amplitude: float = 10.0,
-    wavelength: float = 50.0,
+    amplitude: float = TEST_PATHS["s_path"].amplitude,
+    wavelength: float = TEST_PATHS["s_path"].wavelength,
     length: float = 100.0,
     spacing: float = 10.0,
     *,
@@ -501,7 +503,8 @@ def s_path(
 ) -> Tensor:
     """Waypoints (m) of the S test path ``y = amplitude * sin(2 pi x / wavelength)``.
 
-    Sampled every ``spacing`` m in ``x`` from 0 to ``length`` (SPEC.md §6: 10 m, 50 m, 100 m).
+    Sampled every ``spacing`` m in ``x`` from 0 to ``length`` (SPEC.md §6: A = 10 m,
+    lambda = 100 m, 100 m long: one full S, min radius 25 m).
 
     Returns:
         ``[P, 2]`` ``(x, y)``; row 0 is the start ``(0, 0)``, the targets are rows ``1:``.
@@ -518,32 +521,71 @@ def s_path(
     )
 
 
+def s_tight(
+    length: float = 100.0,
+    spacing: float = 10.0,
+    *,
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str | None = None,
+) -> Tensor:
+    """Waypoints (m) of the tight S path ``y = 10 sin(2 pi x / 50)`` (SPEC.md §6, beyond the
+    paper: min radius 6.3 m). Same layout as :func:`s_path`: row 0 is the start ``(0, 0)``."""
+    return path_waypoints(
+        "s_tight", length, spacing, include_start=True, dtype=dtype, device=device
+    )
+
+
+#: dense_reference kind aliases -> TEST_PATHS name.
+_REFERENCE_KINDS = {
+    "straight": "straight",
+    "s": "s_path",
+    "s_path": "s_path",
+    "s-path": "s_path",
+    "s_tight": "s_tight",
+    "s-tight": "s_tight",
+}
+
+
 def dense_reference(
-    kind: Literal["straight", "s"],
+    kind: Literal["straight", "s", "s_path", "s_tight"],
     spacing: float = 0.1,
     *,
     length: float = 100.0,
-    amplitude: float = 10.0,
-    wavelength: float = 50.0,
+    amplitude: float | None = None,
+    wavelength: float | None = None,
     dtype: torch.dtype = torch.float32,
     device: torch.device | str | None = None,
 ) -> Tensor:
     """Finely sampled reference curve (m) to measure deviation against (not the 10 m chords).
 
     Args:
-        kind: ``"straight"`` (the x axis from 0 to ``length``) or ``"s"`` (the S curve, also
-            accepted as ``"s_path"`` / ``"S"``).
-        spacing: sampling step in x (m). At the default 0.1 m the chord error of the S curve is
-            below ``A (2 pi / lambda)^2 spacing^2 / 8 = 2e-4`` m.
-        length, amplitude, wavelength: curve parameters (m), as in :func:`s_path`.
+        kind: ``"straight"`` (the x axis from 0 to ``length``), ``"s_path"`` (the S curve, also
+            accepted as ``"s"`` / ``"s-path"``, any case) or ``"s_tight"`` (the tight S curve,
+            also ``"s-tight"``).
+        spacing: sampling step in x (m). The chord error of an S curve is at most
+            ``A (2 pi / lambda)^2 spacing^2 / 8``: at the default 0.1 m, 5e-5 m for ``s_path`` and
+            2e-4 m for ``s_tight``.
+        length: path length in x (m).
+        amplitude, wavelength: curve parameters (m); ``None`` takes the ``kind``'s values from
+            :data:`deepsea_rl.scenarios.TEST_PATHS`.
 
     Returns:
         ``[P, 2]`` polyline vertices. (For the straight path the 10 m waypoints are already
         exact, and :func:`straight_path` is the cheaper reference: cost grows with ``P``.)
+
+    Raises:
+        ValueError: ``kind`` is not one of the names above.
     """
-    key = kind.lower()
-    if key == "straight":
-        return straight_path(length, spacing, dtype=dtype, device=device)
-    if key in ("s", "s_path", "s-path"):
-        return s_path(amplitude, wavelength, length, spacing, dtype=dtype, device=device)
-    raise ValueError(f"kind must be 'straight' or 's', got {kind!r}")
+    name = _REFERENCE_KINDS.get(kind.lower()) if isinstance(kind, str) else None
+    if name is None:
+        raise ValueError(f"unknown reference path {kind!r}; choose from {list(_REFERENCE_KINDS)}")
+    return path_waypoints(
+        name,
+        length,
+        spacing,
+        amplitude,
+        wavelength,
+        include_start=True,
+        dtype=dtype,
+        device=device,
+    )

@@ -355,11 +355,12 @@ def plot_multidir_completion(
 def plot_path_following(
     rts: Mapping[str, Any], path: str | Path, n_show: int = 20, robot: RobotParams | None = None
 ) -> Path:
-    """Per path protocol: reference curve, ``n_show`` trajectories, the median-deviation trial
-    highlighted with footprints; below, the lateral error along x of the shown trials."""
-    from deepsea_rl.evaluation import reference_path
+    """Per path protocol (straight, s_path, s_tight): reference curve, ``n_show`` trajectories,
+    the median-deviation trial highlighted with footprints; below, the lateral error along x of
+    the shown trials."""
+    from deepsea_rl.evaluation import PATH_PROTOCOLS, reference_path
 
-    names = [n for n in ("straight", "s_path") if n in rts]
+    names = [n for n in PATH_PROTOCOLS if n in rts]
     fig, axes = _subplots(
         2, len(names), figsize=(7 * len(names), 7), gridspec_kw={"height_ratios": [2, 1]}
     )

@@ -14,11 +14,20 @@ controller state). A policy that reads more than the observation should say so w
 * a registered name: ``"straight"`` (full command on every track, ``a = +1``), ``"classical"``
   / ``"classical_privileged"`` (the classical baseline of :mod:`deepsea_rl.baselines.classical`,
   imported lazily) or any name added with :func:`register_policy`;
-* a training checkpoint (``deepsea_rl.checkpoint/1`` dict, see :mod:`deepsea_rl.checkpoint`);
-* an exported actor file: a pickled ``nn.Module`` / ``TensorDictModule`` (``torch.save(actor)``),
-  a TorchScript module (``torch.jit.save``) or a ``torch.export`` program (``.pt2``);
+* a training checkpoint (``deepsea_rl.checkpoint/1`` dict, see :mod:`deepsea_rl.checkpoint`:
+  ``best.pt``, ``final.pt``, ``last.pt``, an ``actor_<frames>.pt`` snapshot) or a training run
+  directory (its ``checkpoints/best.pt``, else the newest ``checkpoints/{final,last}.pt``; see
+  :func:`deepsea_rl.checkpoint.resolve_policy_checkpoint`), loaded with
+  ``torch.load(weights_only=True)``;
+* an exported actor file: a ``torch.export`` program (``.pt2``, e.g. a run's
+  ``actor_exported.pt2``; its pickled members must load under ``weights_only=True``, see
+  :func:`deepsea_rl.export.load_exported_actor`) or a TorchScript module (``.ts``,
+  ``torch.jit.save``);
+* a whole pickled ``nn.Module`` (``torch.save(actor)``) only with ``allow_unsafe=True``
+  (``allow_unsafe=true`` on the ``evaluate.py`` command line): **unpickling it runs any code the
+  file holds**, so it is refused by default;
 * a mapping ``{"name": ..., **options}`` (the Hydra ``policy`` group); ``name: checkpoint``
-  takes the file from ``path``.
+  takes the file from ``path`` (and the opt-in from ``allow_unsafe``).
 
 Every loaded policy carries ``policy.policy_info``: a JSON-able dict (``name``, ``kind``,
 ``path``, ``privileged_keys``, the checkpoint's training ``config`` if any) that the evaluation
@@ -38,7 +47,13 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 
-from deepsea_rl.checkpoint import FORMAT, CheckpointError, load_actor, resolve_checkpoint_path
+from deepsea_rl.checkpoint import (
+    FORMAT,
+    CheckpointError,
+    load_actor,
+    resolve_policy_checkpoint,
+    safe_load,
+)
 
 __all__ = [
     "PolicyError",
@@ -81,6 +96,9 @@ class ConstantPolicy(TensorDictModuleBase):
 
 
 def _straight(cfg: Mapping[str, Any]) -> TensorDictModuleBase:
+    unknown = sorted(set(cfg) - {"value"})
+    if unknown:
+        raise PolicyError(f"unknown option(s) {unknown} of policy 'straight'; known: ['value']")
     return ConstantPolicy(cfg.get("value", 1.0))
 
 
@@ -150,6 +168,21 @@ def _privileged(policy: nn.Module) -> list[str]:
     return out
 
 
+def _eval(module: nn.Module) -> nn.Module:
+    """``module.eval()``, stepping around ``torch.export`` modules inside it.
+
+    An exported program's ``.module()`` raises ``NotImplementedError`` from ``train()`` /
+    ``eval()``; its graph is fixed (traced in eval mode), so it is left as it is and every other
+    submodule is put in eval mode.
+    """
+    try:
+        module.train(False)
+    except NotImplementedError:
+        for child in module.children():
+            _eval(child)
+    return module
+
+
 def _finish(policy: nn.Module, info: dict[str, Any]) -> nn.Module:
     keys = _privileged(policy)
     info = {
@@ -158,7 +191,7 @@ def _finish(policy: nn.Module, info: dict[str, Any]) -> nn.Module:
         **info,
     }
     policy.policy_info = info
-    return policy.eval()
+    return _eval(policy)
 
 
 def _wrap_module(module: nn.Module) -> TensorDictModuleBase:
@@ -188,38 +221,59 @@ def _check_module_io(policy: nn.Module, path: Path) -> None:
         )
 
 
-def _load_file(path: Path) -> nn.Module:
+def _is_torchscript(path: Path) -> bool:
+    """A ``torch.jit.save`` archive (a zip holding ``constants.pkl`` and ``code/``)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = archive.namelist()
+    except (zipfile.BadZipFile, OSError):
+        return False
+    return any(n.endswith("/constants.pkl") or n == "constants.pkl" for n in names)
+
+
+def _load_file(path: Path, allow_unsafe: bool = False) -> nn.Module:
     """A checkpoint or exported actor file -> policy module (``CheckpointError`` if neither)."""
-    path = resolve_checkpoint_path(path)  # a file, or a run dir's checkpoints/{final,last}.pt
+    path = resolve_policy_checkpoint(path)  # a file, or a run dir's best.pt (else final/last)
     if path.suffix == ".pt2":
+        from deepsea_rl.export import load_exported_actor
+
         try:
-            module = torch.export.load(str(path)).module()
+            module = load_exported_actor(path, allow_unsafe=allow_unsafe)
+        except CheckpointError:
+            raise
         except Exception as exc:
             raise CheckpointError(
-                f"exported program {str(path)!r} could not be loaded ({type(exc).__name__}: {exc})"
+                f"exported program {str(path)!r} could not be loaded ({type(exc).__name__}: "
+                f"{str(exc).splitlines()[0][:200] if str(exc) else 'no detail'})"
             ) from None
         policy = _wrap_module(module)
         _check_module_io(policy, path)
         return _finish(policy, {"name": path.stem, "kind": "exported", "path": str(path)})
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as load_exc:
-        try:  # a TorchScript archive is not a torch.save pickle
+    if path.suffix == ".ts" or _is_torchscript(path):
+        try:  # TorchScript: code for the TorchScript interpreter, no Python unpickling
             module = torch.jit.load(str(path), map_location="cpu")
-        except Exception:
+        except Exception as exc:
             raise CheckpointError(
-                f"checkpoint {str(path)!r} could not be read ({type(load_exc).__name__}: "
-                f"{load_exc}); is it a deepsea_rl checkpoint or an exported actor?"
+                f"TorchScript actor {str(path)!r} could not be loaded ({type(exc).__name__}: "
+                f"{str(exc).splitlines()[0][:200] if str(exc) else 'no detail'})"
             ) from None
         policy = _wrap_module(module)
         _check_module_io(policy, path)
         return _finish(policy, {"name": path.stem, "kind": "torchscript", "path": str(path)})
-    if isinstance(data, nn.Module):
+    try:
+        data = safe_load(path, map_location="cpu", allow_unsafe=allow_unsafe)
+    except CheckpointError as err:
+        raise CheckpointError(
+            f"{err}; expected a deepsea_rl checkpoint, a .pt2 or a .ts exported actor"
+        ) from None
+    if isinstance(data, nn.Module):  # only reachable with allow_unsafe (a pickled module)
         policy = _wrap_module(data)
         _check_module_io(policy, path)
         return _finish(policy, {"name": path.stem, "kind": "exported", "path": str(path)})
     if isinstance(data, dict) and ("actor" in data or "format" in data):
-        actor = load_actor(path)  # validates format and actor_spec, raises CheckpointError
+        actor = load_actor(path, allow_unsafe=allow_unsafe)  # validates format and actor_spec
         config = data.get("config")
         info = {
             "name": "checkpoint",
@@ -259,12 +313,17 @@ def _jsonable(obj: Any) -> Any:
 
 
 def load_policy(
-    spec: str | Path | Mapping[str, Any] | nn.Module, env_config: Any = None
+    spec: str | Path | Mapping[str, Any] | nn.Module,
+    env_config: Any = None,
+    allow_unsafe: bool = False,
 ) -> nn.Module:
     """Build the policy a spec names (see the module docstring); in eval mode.
 
     ``env_config`` (the evaluation's :class:`~deepsea_rl.config.EnvConfig`) is handed to
     factories that take it (the classical baseline uses its robot/soil model).
+    ``allow_unsafe=True`` (or ``allow_unsafe: true`` in a ``checkpoint`` mapping) loads files
+    that need the full pickle loader (old-format checkpoints, pickled modules): **it runs any
+    code the file holds**; use it only for files from a source you trust.
 
     Raises:
         PolicyError: unknown name, or the policy's factory failed (message names it).
@@ -274,7 +333,12 @@ def load_policy(
         return _finish(spec, policy_info(spec))
     options: dict[str, Any] = {}
     if isinstance(spec, Mapping) or hasattr(spec, "_metadata"):
-        options = dict(_jsonable(spec))
+        if hasattr(spec, "_metadata"):
+            from omegaconf import OmegaConf
+
+            spec = OmegaConf.to_container(spec, resolve=False)
+        # floats as given (_jsonable turns NaN / inf into None): an error must name the value
+        options = {str(k): v if isinstance(v, float) else _jsonable(v) for k, v in spec.items()}
         name = options.pop("name", None)
         if name is None:
             raise PolicyError(f"policy spec {options} has no 'name'")
@@ -284,10 +348,13 @@ def load_policy(
                 raise PolicyError(
                     "policy 'checkpoint' needs a file: pass checkpoint=PATH (or policy.path=PATH)"
                 )
-            return _load_file(Path(str(path)))
+            unsafe = options.get("allow_unsafe", False)
+            if not isinstance(unsafe, bool):
+                raise PolicyError(f"allow_unsafe must be true or false, got {unsafe!r}")
+            return _load_file(Path(str(path)), allow_unsafe=allow_unsafe or unsafe)
         spec = name
     if isinstance(spec, Path):
-        return _load_file(spec)
+        return _load_file(spec, allow_unsafe=allow_unsafe)
     if not isinstance(spec, str) or not spec:
         raise PolicyError(f"policy spec must be a name, a path or a mapping, got {spec!r}")
     if spec in _REGISTRY:
@@ -313,7 +380,7 @@ def load_policy(
         return _finish(policy, {**info, **getattr(policy, "policy_info", {})})
     path = Path(spec).expanduser()
     if path.exists() or "/" in spec or path.suffix in CHECKPOINT_SUFFIXES:
-        return _load_file(path)
+        return _load_file(path, allow_unsafe=allow_unsafe)
     raise PolicyError(
         f"unknown policy {spec!r}: not a registered name ({', '.join(sorted(_REGISTRY))}) "
         "and no such checkpoint file"

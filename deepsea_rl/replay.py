@@ -24,26 +24,39 @@ flag but ``done`` at the window end. ``tests/test_nstep.py`` pins both behaviour
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Sequence
 
 import torch
-from tensordict import NestedKey, TensorDictBase
+from tensordict import NestedKey, TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 from torchrl.envs.transforms import MultiStepTransform
 
 __all__ = [
+    "TRAIN_KEYS",
     "DMSUTransform",
     "compute_td_target",
     "make_nstep_transform",
     "make_replay_buffer",
     "nstep_targets_reference",
+    "sample_fields",
 ]
 
 #: Key that cuts n-step windows (the episode ended, for any reason).
 DONE_KEY = "done"
 #: Key the value target treats as terminal (ARCHITECTURE.md).
 TERMINAL_KEY = "terminal"
+#: What the TD3 update reads of a sampled transition (see :func:`sample_fields`).
+TRAIN_KEYS: tuple[NestedKey, ...] = (
+    "observation",
+    "action",
+    "steps_to_next_obs",
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", TERMINAL_KEY),
+)
 
 
 class DMSUTransform(MultiStepTransform):
@@ -140,6 +153,43 @@ def make_replay_buffer(
         transform=make_nstep_transform(nstep, gamma, num_envs),
         generator=generator,
     )
+
+
+def sample_fields(
+    rb: TensorDictReplayBuffer, batch_size: int, keys: Sequence[NestedKey] = TRAIN_KEYS
+) -> TensorDictBase:
+    """``rb.sample(batch_size).select(*keys)``, gathering only ``keys``.
+
+    Draws the indices with the buffer's own sampler (same RNG stream, same indices as
+    ``rb.sample``) and gathers each wanted entry with ``torch.index_select``, instead of
+    indexing every stored entry (``gamma``, ``original_reward``, ``index``, ...) with advanced
+    indexing: ~10x less time for the ``sample_chunk * batch_size`` rows of one training chunk.
+    Buffers other than a uniform :class:`RandomSampler` over a 1-D :class:`LazyTensorStorage`
+    fall back to ``rb.sample(batch_size).select(*keys)``.
+    """
+    storage, sampler = rb._storage, rb._sampler
+    plain = (
+        type(sampler) is RandomSampler
+        and isinstance(storage, LazyTensorStorage)
+        and getattr(storage, "ndim", 1) == 1
+        and getattr(rb, "_sample_unit", None) is None
+        and getattr(storage, "initialized", False)
+        and isinstance(storage._storage, TensorDictBase)
+        and (rb._transform is None or all(isinstance(t, DMSUTransform) for t in rb._transform))
+    )
+    if not plain:
+        return rb.sample(batch_size).select(*keys)
+    locks = [getattr(rb, name, None) for name in ("_replay_lock", "_write_lock")]
+    with contextlib.ExitStack() as stack:
+        for lock in locks:
+            if lock is not None:
+                stack.enter_context(lock)
+        index, _ = sampler.sample(storage, batch_size)
+        data = storage._storage
+        out = TensorDict({}, batch_size=[batch_size], device=data.device)
+        for key in keys:
+            out.set(key, torch.index_select(data.get(key), 0, index))
+    return out
 
 
 def compute_td_target(loss_module: torch.nn.Module, batch: TensorDictBase) -> torch.Tensor:

@@ -278,6 +278,32 @@ def _table6(metrics: Mapping[str, Any], label: str) -> str:
     return markdown_table(header, rows)
 
 
+def _tight(metrics: Mapping[str, Any], label: str) -> str:
+    """The tight S path (``s_tight``, beyond the paper: no paper values to compare with)."""
+    m = metrics.get("s_tight")
+    rows = [
+        [
+            label,
+            _pct(_get(m, "completion_rate")) + _ci(_get(m, "completion_ci95")),
+            _pct(_get(m, "timeout_rate")),
+            _num(_get(m, "deviation")),
+            _num(_get(m, "max_deviation")),
+            _num(_get(m, "average_speed")),
+            _num(_get(m, "time_to_goal_s"), 1),
+        ]
+    ]
+    header = [
+        "controller",
+        "completion [95 % CI]",
+        "timeout",
+        "dev. (m)",
+        "max dev. (m)",
+        "speed (m/s)",
+        "time to goal (s)",
+    ]
+    return markdown_table(header, rows)
+
+
 def _table7(metrics: Mapping[str, Any], label: str) -> str:
     md = metrics.get("multidir") or {}
     dirs = md.get("directions_deg") or list(PAPER_DIRECTIONS_DEG)
@@ -300,7 +326,7 @@ def _table7(metrics: Mapping[str, Any], label: str) -> str:
 
 def _beyond(metrics: Mapping[str, Any]) -> str:
     rows = []
-    for name in ("straight", "s_path", "obstacles", "multidir", "repeat"):
+    for name in ("straight", "s_path", "s_tight", "obstacles", "multidir", "repeat"):
         m = metrics.get(name)
         if not m:
             continue
@@ -399,6 +425,7 @@ def render_report(metrics: Mapping[str, Any], figures: Sequence[str] = ()) -> st
             "",
         ]
         out.append(
+            "S = `s_path`, y = 10 sin(2π x / 100) m (one full S, min radius 25 m). "
             "Deviation = mean distance from the true position to the reference (straight line "
             "/ dense S curve) over a trial's control steps, averaged over all trials (failed ones "
             "included; `deviation_success` in metrics.json averages completed trials only). "
@@ -412,6 +439,17 @@ def render_report(metrics: Mapping[str, Any], figures: Sequence[str] = ()) -> st
             "## Path following vs multi-step setting (Table 6 layout)",
             "",
             _table6(metrics, label),
+            "",
+        ]
+    if "s_tight" in have:
+        out += [
+            "## Tight S path (beyond the paper)",
+            "",
+            "`s_tight`: y = 10 sin(2π x / 50) m, min radius 6.3 m. No controller can hold 0.8 m/s "
+            "on it under this model (the classical baseline averages ~0.65 m/s); it tests slowing "
+            "down for sharp turns. The paper has no values for it.",
+            "",
+            _tight(metrics, label),
             "",
         ]
     if "multidir" in have:

@@ -11,6 +11,7 @@ degrees in :class:`~deepsea_rl.config.ScenarioConfig`.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 from tensordict import tensorclass
@@ -20,11 +21,14 @@ from deepsea_rl.config import SCENARIOS, RobotParams, ScenarioConfig
 __all__ = [
     "KIND_IDS",
     "LAYOUT_FIELDS",
+    "TEST_PATHS",
+    "PathShape",
     "Layout",
     "endpoint_clearance",
     "sample_layouts",
     "sample_directional_layouts",
     "path_layouts",
+    "path_shape",
     "path_waypoints",
     "blocks_segment",
 ]
@@ -39,6 +43,41 @@ LAYOUT_FIELDS = (
     "max_steps",
     "kind",
 )
+
+
+class PathShape(NamedTuple):
+    """A SPEC §6 test path ``y = amplitude sin(2π x / wavelength)`` (m); straight: amplitude 0."""
+
+    amplitude: float
+    wavelength: float
+
+    @property
+    def min_radius(self) -> float:
+        """Smallest turn radius (m), at the crests: ``1 / (A (2π/λ)^2)``; ``inf`` if straight."""
+        curvature = self.amplitude * (2 * math.pi / self.wavelength) ** 2
+        return math.inf if curvature == 0 else 1.0 / curvature
+
+
+#: The single definition of the test paths (SPEC §6), x in [0, 100] m, waypoints every 10 m.
+#: ``s_path``: one full S, min radius 25 m; ``s_tight`` (beyond the paper): min radius 6.3 m.
+TEST_PATHS: dict[str, PathShape] = {
+    "straight": PathShape(0.0, math.inf),
+    "s_path": PathShape(10.0, 100.0),
+    "s_tight": PathShape(10.0, 50.0),
+}
+
+
+def path_shape(
+    kind: str, amplitude: float | None = None, wavelength: float | None = None
+) -> PathShape:
+    """``TEST_PATHS[kind]`` with optional overrides; an unknown ``kind`` raises ``ValueError``."""
+    if kind not in TEST_PATHS:
+        raise ValueError(f"unknown path {kind!r}; choose from {list(TEST_PATHS)}")
+    base = TEST_PATHS[kind]
+    return PathShape(
+        base.amplitude if amplitude is None else float(amplitude),
+        base.wavelength if wavelength is None else float(wavelength),
+    )
 
 
 @tensorclass
@@ -322,34 +361,34 @@ def path_waypoints(
     kind: str,
     length: float = 100.0,
     spacing: float = 10.0,
-    amplitude: float = 10.0,
-    wavelength: float = 50.0,
+    amplitude: float | None = None,
+    wavelength: float | None = None,
     include_start: bool = False,
     dtype: torch.dtype = torch.float32,
     device: torch.device | str | None = None,
 ) -> torch.Tensor:
     """Waypoints [P, 2] (m) every ``spacing`` m in x from the start (0, 0) to ``length``.
 
-    'straight': the x axis; 's_path': ``y = amplitude sin(2π x / wavelength)``. The start row
-    (0, 0) is left out unless ``include_start``; a last, shorter interval ends the path exactly at
-    ``length`` when it is not a multiple of ``spacing``. This is the single definition of the
-    test paths (``deepsea_rl.metrics`` builds its references from it).
+    ``kind`` names a :data:`TEST_PATHS` entry: ``y = amplitude sin(2π x / wavelength)`` with the
+    entry's parameters unless ``amplitude`` / ``wavelength`` override them ('straight': the x
+    axis). The start row (0, 0) is left out unless ``include_start``; a last, shorter interval
+    ends the path exactly at ``length`` when it is not a multiple of ``spacing``. This is the
+    single definition of the test paths (``deepsea_rl.metrics`` builds its references from it).
     """
-    if kind not in ("straight", "s_path"):
-        raise ValueError(f"unknown path {kind!r}; choose 'straight' or 's_path'")
-    if not (length > 0 and spacing > 0 and wavelength > 0):
+    shape = path_shape(kind, amplitude, wavelength)
+    if not (length > 0 and spacing > 0 and shape.wavelength > 0):
         raise ValueError(
             f"path length, spacing and wavelength must be positive, got length={length!r}, "
-            f"spacing={spacing!r}, wavelength={wavelength!r}"
+            f"spacing={spacing!r}, wavelength={shape.wavelength!r}"
         )
     count = int(math.floor(length / spacing + 1e-9))
     xs = torch.arange(count + 1, dtype=torch.float64) * spacing
     if length - xs[-1].item() > 1e-9 * max(1.0, length):
         xs = torch.cat([xs, torch.tensor([float(length)], dtype=torch.float64)])
-    if kind == "straight":
+    if shape.amplitude == 0 or math.isinf(shape.wavelength):
         ys = torch.zeros_like(xs)
     else:
-        ys = amplitude * torch.sin(2 * math.pi * xs / wavelength)
+        ys = shape.amplitude * torch.sin(2 * math.pi * xs / shape.wavelength)
     points = torch.stack((xs, ys), dim=-1)
     if not include_start:
         points = points[1:]
@@ -369,20 +408,16 @@ def path_layouts(
 ) -> Layout:
     """Path-following layouts: waypoints of :func:`path_waypoints`, no obstacles (SPEC §6).
 
-    The start is jittered around (0, 0) with the path's initial tangent as nominal heading; the
-    budget is ``steps_per_100m`` per 100 m of path length (arc length of the waypoint polyline).
+    ``kind``: a :data:`TEST_PATHS` name (``straight``, ``s_path``, ``s_tight``). The start is
+    jittered around (0, 0) with the path's initial tangent as nominal heading; the budget is
+    ``steps_per_100m`` per 100 m of path length (arc length of the waypoint polyline).
     """
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"number of layouts must be an integer >= 1, got {n!r}")
     device = torch.device(device) if device is not None else generator.device
     wp = path_waypoints(kind, **path_kwargs).to(device)
-    first = wp[0]
-    if kind == "s_path":
-        amp = path_kwargs.get("amplitude", 10.0)
-        wl = path_kwargs.get("wavelength", 50.0)
-        heading0 = math.atan(amp * 2 * math.pi / wl)
-    else:
-        heading0 = math.atan2(float(first[1]), float(first[0]))
+    shape = path_shape(kind, path_kwargs.get("amplitude"), path_kwargs.get("wavelength"))
+    heading0 = math.atan(shape.amplitude * 2 * math.pi / shape.wavelength)  # tangent at x = 0
     start = _jittered_start(n, heading0, position_jitter, heading_jitter_deg, generator, device)
     pts = torch.cat((torch.zeros(1, 2, device=device), wp))
     path_len = float((pts[1:] - pts[:-1]).norm(dim=-1).sum())

@@ -59,7 +59,7 @@ from deepsea_rl.checkpoint import (
 from deepsea_rl.config import EnvConfig
 from deepsea_rl.env import MiningEnv
 from deepsea_rl.logging_utils import PhaseTimer, close_logger, make_logger
-from deepsea_rl.replay import make_replay_buffer
+from deepsea_rl.replay import make_replay_buffer, sample_fields
 
 __all__ = [
     "BUFFER_KEYS",
@@ -89,6 +89,8 @@ RESUME_KEYS = (
     "algo.critic_hidden",
     "algo.nstep",
     "algo.gamma",
+    "algo.critic_layer_norm",
+    "algo.actor_tie_sides",
     "algo.buffer_size",
     "algo.num_envs",
 )
@@ -142,7 +144,16 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
         f"algo.updates_per_frame must be a number >= 0, got {a['updates_per_frame']!r}",
     )
     need(_is_num(a["tau"]) and 0 < a["tau"] <= 1, f"algo.tau must be in (0, 1], got {a['tau']!r}")
-    for key in ("actor_lr", "critic_lr", "policy_noise", "noise_clip", "exploration_sigma"):
+    for key in (
+        "actor_lr",
+        "critic_lr",
+        "policy_noise",
+        "noise_clip",
+        "exploration_sigma",
+        "exploration_sigma_min",
+    ):
+        if key not in a:
+            continue
         need(_is_num(a[key]) and a[key] >= 0, f"algo.{key} must be a number >= 0, got {a[key]!r}")
     for key in ("actor_hidden", "critic_hidden"):
         h = a[key]
@@ -184,6 +195,46 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
         f"train.log_every_frames must be an integer >= 1, got {t['log_every_frames']!r}",
     )
     need(_is_int(cfg["seed"]), f"seed must be an integer, got {cfg['seed']!r}")
+    _validate_more(a, t, need)
+
+
+LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
+
+
+def _validate_more(a: Mapping[str, Any], t: Mapping[str, Any], need: Any) -> None:
+    """The remaining algo / train keys (widths, loss, threads, chunks, validation, flags)."""
+    for key in ("actor_hidden", "critic_hidden"):
+        need(len(a[key]) >= 1, f"algo.{key} must name at least one hidden layer, got {a[key]!r}")
+    loss = a.get("loss_function", "l2")
+    need(
+        loss in LOSS_FUNCTIONS,
+        f"algo.loss_function must be one of {LOSS_FUNCTIONS}, got {loss!r}",
+    )
+    threads = a.get("num_threads")
+    need(
+        threads is None or (_is_int(threads) and threads >= 1),
+        f"algo.num_threads must be null or an integer >= 1, got {threads!r}",
+    )
+    chunk = a.get("sample_chunk", 64)
+    need(_is_int(chunk) and chunk >= 1, f"algo.sample_chunk must be an integer >= 1, got {chunk!r}")
+    window = t.get("rate_window", 100)
+    need(
+        _is_int(window) and window >= 1,
+        f"train.rate_window must be an integer >= 1, got {window!r}",
+    )
+    every = t.get("trajectory_every", 0)
+    need(
+        _is_int(every) and every >= 0,
+        f"train.trajectory_every must be an integer >= 0 (0 = off), got {every!r}",
+    )
+    val = t.get("validate_every_frames")
+    need(
+        val is None or (_is_int(val) and val >= 0),
+        f"train.validate_every_frames must be null or an integer >= 0 (0 = off), got {val!r}",
+    )
+    for key in ("progress", "save_buffer", "export"):
+        v = t.get(key, True)
+        need(isinstance(v, bool), f"train.{key} must be true or false, got {v!r}")
 
 
 # ---------------------------------------------------------------------------- components
@@ -197,6 +248,8 @@ class Counters:
     batches: int = 0
     update_debt: float = 0.0
     train_seconds: float = 0.0
+    best_score: float = float("-inf")  # validation score of checkpoints/best.pt
+    best_frames: int = -1  # env frames at which best.pt was validated (-1: none yet)
 
 
 @dataclass
@@ -236,9 +289,17 @@ def build(cfg: Mapping[str, Any]) -> Components:
     device = torch.device(str(a["device"]))
     torch.manual_seed(seed)
     env_cfg = _env_config(cfg)
-    env = MiningEnv(env_cfg, seed=seed, device=device)
-    actor = make_actor(hidden=tuple(a["actor_hidden"])).to(device)
-    critics = [c.to(device) for c in make_critics(hidden=tuple(a["critic_hidden"]))]
+    compile_step = a.get("env_compile_step", "auto")
+    if compile_step not in (True, False, "auto"):
+        raise ValueError(f"algo.env_compile_step must be true, false or auto, got {compile_step!r}")
+    env = MiningEnv(env_cfg, seed=seed, device=device, compile_step=compile_step)
+    actor = make_actor(
+        hidden=tuple(a["actor_hidden"]), tie_sides=bool(a.get("actor_tie_sides", False))
+    ).to(device)
+    critics = make_critics(
+        hidden=tuple(a["critic_hidden"]), layer_norm=bool(a.get("critic_layer_norm", False))
+    )
+    critics = [c.to(device) for c in critics]
     loss = make_td3_loss(
         actor,
         critics,
@@ -252,6 +313,7 @@ def build(cfg: Mapping[str, Any]) -> Components:
         sigma_init=float(a["exploration_sigma"]),
         decay_base=float(a["exploration_decay"]),
         decay_every=float(a["exploration_decay_every"]),
+        sigma_min=float(a.get("exploration_sigma_min", 0.0)),
     ).to(device)
     updater = make_target_updater(loss, tau=float(a["tau"]))
     actor_opt, critic_opt = make_optimizers(
@@ -269,7 +331,14 @@ def build(cfg: Mapping[str, Any]) -> Components:
     compile_opt = a.get("compile", False)
     if isinstance(compile_opt, Mapping):
         compile_opt = dict(compile_opt)
-    update_fn = make_update_fn(loss, actor_opt, critic_opt, updater, compile=compile_opt)
+    update_fn = make_update_fn(
+        loss,
+        actor_opt,
+        critic_opt,
+        updater,
+        compile=compile_opt,
+        impl=str(a.get("update_impl", "fast")),
+    )
     return Components(
         env, actor, policy, loss, updater, actor_opt, critic_opt, rb, update_fn, env_cfg, device
     )
@@ -514,6 +583,14 @@ class _Trainer:
         self.stats = self._zero_stats()
         self.timer = PhaseTimer()
         self.saved_trajectories = 0
+        every = t.get("validate_every_frames")
+        self.validate_every = int(every) if every else 0
+        self.validation_set = None
+        self._last_val_frames = -1
+        if self.validate_every:
+            from deepsea_rl.validation import build_validation_set
+
+            self.validation_set = build_validation_set(t.get("validation"), self.comp.env_config)
 
     # -------------------------------------------------------------- state
     def _zero_stats(self) -> dict[str, Any]:
@@ -545,7 +622,12 @@ class _Trainer:
     def payload(self, full: bool = True) -> dict[str, Any]:
         """Checkpoint dict (``deepsea_rl.checkpoint/1``); ``full=False``: actor-only snapshot."""
         c = self.comp
-        data = actor_payload(c.actor, list(self.a["actor_hidden"]), self.cfg)
+        data = actor_payload(
+            c.actor,
+            list(self.a["actor_hidden"]),
+            self.cfg,
+            tie_sides=bool(self.a.get("actor_tie_sides", False)),
+        )
         data.update(
             frames=self.counters.frames,
             updates=self.counters.updates,
@@ -568,7 +650,12 @@ class _Trainer:
         return data
 
     def _resume(self, resume: str | Path) -> None:
-        file, data = load_training_checkpoint(resume, map_location=self.comp.device)
+        unsafe = self.cfg.get("allow_unsafe", False)
+        if not isinstance(unsafe, bool):
+            raise ValueError(f"allow_unsafe must be true or false, got {unsafe!r}")
+        file, data = load_training_checkpoint(
+            resume, map_location=self.comp.device, allow_unsafe=unsafe
+        )
         check_config_compatible(data["config"], self.cfg, RESUME_KEYS, file)
         for group in ("env", "robot", "soil", "noise", "reward"):
             try:
@@ -626,14 +713,21 @@ class _Trainer:
         bs, delay = int(a["batch_size"]), int(a["policy_delay"])
         chunk = max(1, int(a.get("sample_chunk", 64)))
         st = self.stats
+        unpack = getattr(c.update_fn, "unpack", None)
         while n_updates > 0 and stop.signum is None:
             k = min(chunk, n_updates)
             with self.timer("buffer"):
-                big = c.replay_buffer.sample(k * bs).reshape(k, bs)
+                big = sample_fields(c.replay_buffer, k * bs).reshape(k, bs)
+                # FastTD3Update: unpack the chunk once, index plain tensors per update.
+                tensors = unpack(big) if unpack is not None else None
             with self.timer("update"):
                 for i in range(k):
                     update_actor = (self.counters.updates + 1) % delay == 0
-                    lq, la, q, tv = c.update_fn(big[i], update_actor)
+                    if tensors is None:
+                        lq, la, q, tv = c.update_fn(big[i], update_actor)
+                    else:
+                        batch_i = [None if x is None else x[i] for x in tensors]
+                        lq, la, q, tv = c.update_fn.step(*batch_i, update_actor)
                     st["loss_qvalue"] += lq
                     st["q_value"] += q
                     st["target_value"] += tv
@@ -697,14 +791,51 @@ class _Trainer:
         ck = self.run_dir / "checkpoints"
         self._write_episodes()
         name = "final.pt" if final else "last.pt"
-        path = save_checkpoint(self.payload(full=True), ck / name)
+        # last.pt keeps its predecessor as last.prev.pt: resume falls back to it if last.pt is bad
+        path = save_checkpoint(self.payload(full=True), ck / name, keep_previous=not final)
         if not final:
             save_checkpoint(self.payload(full=False), ck / f"actor_{self.counters.frames:010d}.pt")
         return path
 
+    def _validate(self, logger: Any) -> dict[str, float]:
+        """Validation run; logs ``val/*``, appends ``validation.csv``, keeps ``best.pt``."""
+        from deepsea_rl.validation import run_validation
+
+        c = self.counters
+        m = run_validation(self.comp.actor, self.validation_set)
+        self._last_val_frames = c.frames
+        row = {"frames": c.frames, "updates": c.updates, "episodes": c.episodes, **m}
+        path = self.run_dir / "validation.csv"
+        new = not path.exists()
+        with path.open("a") as f:
+            if new:
+                f.write(",".join(row) + "\n")
+            f.write(",".join(f"{v:.6g}" if isinstance(v, float) else str(v) for v in row.values()))
+            f.write("\n")
+        if logger is not None:
+            for k, v in m.items():
+                if k != "wall_s":  # the phase timer logs it as time/validate_s
+                    logger.log_scalar(f"val/{k}", float(v), step=c.frames)
+        if m["score"] > c.best_score:
+            c.best_score, c.best_frames = float(m["score"]), int(c.frames)
+            data = self.payload(full=False)
+            data["validation"] = {k: float(v) for k, v in m.items()}
+            save_checkpoint(data, self.run_dir / "checkpoints" / "best.pt")
+        return m
+
     # -------------------------------------------------------------- main loop
     def run(self) -> dict[str, Any]:
         cfg, a, t, c = self.cfg, self.a, self.t, self.comp
+        # periodic checkpoints: every train.checkpoint_every_frames and/or _minutes (null/0 = off)
+        ck_min, ck_frames = t.get("checkpoint_every_minutes"), t.get("checkpoint_every_frames")
+        if ck_frames is not None and not (_is_int(ck_frames) and ck_frames >= 0):
+            raise ValueError(
+                f"train.checkpoint_every_frames must be null or an integer >= 0, got {ck_frames!r}"
+            )
+        if ck_min is not None and not (_is_num(ck_min) and ck_min >= 0):
+            raise ValueError(
+                f"train.checkpoint_every_minutes must be null or a number >= 0, got {ck_min!r}"
+            )
         (self.run_dir / "resolved_config.yaml").write_text(OmegaConf.to_yaml(cfg))
         logger = make_logger(cfg.get("logger"), self.run_dir, _exp_name(cfg), cfg)
         collector = make_collector(c, cfg, self.counters.frames)
@@ -724,11 +855,14 @@ class _Trainer:
                 desc=f"train {cfg['env'].get('scenario', '')} n={a['nstep']}",
             )
         warmup, upf = int(a["warmup_frames"]), float(a["updates_per_frame"])
-        log_every, ck_min = int(t["log_every_frames"]), t.get("checkpoint_every_minutes")
+        log_every = int(t["log_every_frames"])
+        next_ck = (self.counters.frames // ck_frames + 1) * ck_frames if ck_frames else None
         frames0, updates0 = self.counters.frames, self.counters.updates
         t_start = time.perf_counter()
         last_ck = t_start
         next_log = (self.counters.frames // log_every + 1) * log_every
+        val_every = max(self.validate_every, 1)
+        next_val = (self.counters.frames // val_every + 1) * val_every
         reason = None
         last_metrics: dict[str, float] = {}
         it = iter(collector)
@@ -764,9 +898,16 @@ class _Trainer:
                 if self.counters.frames >= next_log:
                     last_metrics = self._log(logger, bar)
                     next_log = (self.counters.frames // log_every + 1) * log_every
-                if ck_min and time.perf_counter() - last_ck >= 60 * ck_min:
+                if self.validate_every and self.counters.frames >= next_val:
+                    with self.timer("validate"):
+                        self._validate(logger)
+                    next_val = (self.counters.frames // val_every + 1) * val_every
+                due_frames = next_ck is not None and self.counters.frames >= next_ck
+                if due_frames or (ck_min and time.perf_counter() - last_ck >= 60 * ck_min):
                     self._checkpoint()
                     last_ck = time.perf_counter()
+                    if ck_frames:
+                        next_ck = (self.counters.frames // ck_frames + 1) * ck_frames
             if self.stats["frames"]:
                 last_metrics = self._log(logger, bar)
         finally:
@@ -782,6 +923,10 @@ class _Trainer:
             ck_path = self._checkpoint(final=False)
         else:
             ck_path = self._checkpoint(final=True)
+            validated = self._last_val_frames >= 0 or self.counters.best_frames >= 0
+            if validated and self._last_val_frames != self.counters.frames:
+                self._validate(logger)  # the final actor competes for best.pt too (runs
+                # shorter than one validation interval are not validated at all)
         exported = None
         if t.get("export", True) and not interrupted:
             from deepsea_rl.export import export_actor
@@ -795,7 +940,11 @@ class _Trainer:
             "checkpoint": str(ck_path),
             "exported_actor": exported,
             "resumed_from": self.resumed_from,
+            "best_checkpoint": str(self.run_dir / "checkpoints" / "best.pt")
+            if self.counters.best_frames >= 0
+            else None,
             **asdict(self.counters),
+            "best_score": self.counters.best_score if self.counters.best_frames >= 0 else None,
             "elapsed_s": elapsed,
             "frames_per_s": (self.counters.frames - frames0) / elapsed if elapsed > 0 else 0.0,
             "updates_per_s": (self.counters.updates - updates0) / elapsed if elapsed > 0 else 0.0,

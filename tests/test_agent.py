@@ -201,3 +201,41 @@ def test_exploration_noise_only_when_random():
             noisy = policy(obs.clone())["action"]
     assert not torch.equal(noisy, clean)
     assert noisy.abs().max() <= 1
+
+
+def test_tied_actor_gives_both_tracks_of_a_side_the_same_command():
+    """tie_sides: 2 network outputs copied to (L1, L2) and (R1, R2); still a 4-wide action."""
+    actor = make_actor(hidden=(16, 16), tie_sides=True)
+    last = [m for m in actor.module.modules() if isinstance(m, torch.nn.Linear)][-1]
+    assert last.out_features == 2
+    a = actor(TensorDict({"observation": torch.rand(5, 12) * 2 - 1}, [5]))["action"]
+    assert a.shape == (5, 4)
+    assert torch.equal(a[:, 0], a[:, 1]) and torch.equal(a[:, 2], a[:, 3])
+
+
+def test_tied_actor_round_trips_through_a_checkpoint(tmp_path):
+    """actor_spec records tie_sides, so load_actor rebuilds the tied network."""
+    from deepsea_rl.checkpoint import actor_payload, load_actor, save_checkpoint
+
+    actor = make_actor(hidden=(8, 8), tie_sides=True)
+    save_checkpoint(actor_payload(actor, [8, 8], {}, tie_sides=True), tmp_path / "a.pt")
+    back = load_actor(tmp_path / "a.pt")
+    obs = TensorDict({"observation": torch.rand(3, 12)}, [3])
+    assert torch.equal(back(obs.clone())["action"], actor(obs.clone())["action"])
+
+
+def test_exploration_floor_holds_sigma_once_the_decay_passes_it():
+    """σ(t) = max(σ_min, σ0·0.9^(t/5000)): 0.1 at t=0, 0.09 at 5000, the floor 0.05 from ~33 k."""
+    from deepsea_rl.agent import exploration_sigma, make_actor, make_exploration_policy
+
+    assert exploration_sigma(0, 0.1, 0.9, 5000, sigma_min=0.05) == pytest.approx(0.1)
+    assert exploration_sigma(5000, 0.1, 0.9, 5000, sigma_min=0.05) == pytest.approx(0.09)
+    assert exploration_sigma(200_000, 0.1, 0.9, 5000, sigma_min=0.05) == 0.05
+    assert exploration_sigma(200_000, 0.1, 0.9, 5000) == pytest.approx(0.1 * 0.9**40)
+    noise = make_exploration_policy(make_actor(hidden=(8,)), 0.1, 0.9, 5000, sigma_min=0.05)[1]
+    noise.step(5000)
+    assert float(noise.sigma) == pytest.approx(0.09)
+    noise.step(195_000)
+    assert float(noise.sigma) == pytest.approx(0.05)
+    with pytest.raises(ValueError, match="sigma_min=-0.1"):
+        make_exploration_policy(make_actor(hidden=(8,)), sigma_min=-0.1)

@@ -170,6 +170,39 @@ def test_waypoints_switch_target_without_ending():
     assert outs[switched]["target"][0].tolist() == [40.0, 0.0]
 
 
+def test_passed_waypoint_by_hand():
+    """Past = beyond the line through w_k normal to the bisector of its in/out segments."""
+    from deepsea_rl.env import passed_waypoint
+
+    straight = torch.tensor([[[10.0, 0.0], [20.0, 0.0], [30.0, 0.0]]])
+    corner = torch.tensor([[[10.0, 0.0], [20.0, 0.0], [20.0, 10.0]]])
+    u_turn = torch.tensor([[[10.0, 0.0], [20.0, 0.0], [10.0, 0.0]]])
+
+    def past(wp, k, x, y):
+        t = torch.tensor
+        return passed_waypoint(t([x]), t([y]), wp, t([k])).item()
+
+    assert not past(straight, 0, 9.0, 5.0) and past(straight, 0, 11.0, 5.0)  # k=0: out only
+    assert not past(corner, 1, 19.0, 0.5)  # normal (1, 1): (-1)(1) + (0.5)(1) = -0.5
+    assert past(corner, 1, 19.5, 1.0)  # (-0.5) + 1.0 = 0.5
+    assert not past(u_turn, 1, 25.0, 0.0)  # opposite directions: zero normal, never past
+
+
+@pytest.mark.parametrize("switch", [True, False])
+def test_missed_waypoint_switches_once_passed(switch):
+    """Driving 5 m beside a waypoint: LOS switching moves on; SPEC-literal switching does not."""
+    lay = layout([[10.0, 5.0], [60.0, 5.0]])
+    outs = drive(fixed_env(lay, waypoint_pass_switch=switch), steps=40)
+    idx = [o["waypoint_index"].item() for o in outs]
+    assert min(o["target_distance"].item() for o in outs if o["waypoint_index"].item() == 0) > 3
+    xs = [o["pose"][0, 0].item() for o in outs]
+    if switch:
+        first = idx.index(1)  # info reports the step's target: the switch shows one step later
+        assert xs[first - 2] <= 10.0 < xs[first - 1]  # switched in the step that crossed x = 10
+    else:
+        assert set(idx) == {0}
+
+
 def test_partial_reset_only_touches_masked_envs():
     """A partial reset re-draws masked episodes and leaves the others exactly as they were."""
     env = make_env("dte", num_envs=4, seed=5)

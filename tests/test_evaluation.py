@@ -16,7 +16,13 @@ import yaml
 
 from deepsea_rl.agent import make_actor
 from deepsea_rl.checkpoint import CheckpointError, actor_payload
-from deepsea_rl.compare import compare_runs, difference_ci, iqm, stratified_bootstrap_ci
+from deepsea_rl.compare import (
+    compare_runs,
+    difference_ci,
+    iqm,
+    render_comparison,
+    stratified_bootstrap_ci,
+)
 from deepsea_rl.config import EnvConfig
 from deepsea_rl.dynamics import simulate
 from deepsea_rl.evaluation import (
@@ -78,6 +84,48 @@ def test_straight_policy_follows_straight_path():
     assert s["time_to_goal_s"] == pytest.approx(0.5 * steps, abs=1.0)
     assert s["slip_penalty_share"] == 0.0
     assert s["control_smoothness"] == 0.0
+
+
+def test_s_tight_runs_and_reports_like_s_path(tmp_path):
+    """s_tight runs through run_protocol after s_path and reports the same path metrics.
+
+    Full command from a jitter-free start on the path tangent: the robot drives a straight line,
+    so it reaches no waypoint bend and times out; the tight S bends away from that line sooner
+    (min radius 6.3 m against 25 m), so its deviation is larger. The step budget is
+    ceil(30 * L / 100) with L the waypoint polyline length (108.96 m / 128.63 m).
+    """
+    from deepsea_rl import metrics
+    from deepsea_rl.scenarios import path_waypoints
+
+    assert PROTOCOLS.index("s_tight") == PROTOCOLS.index("s_path") + 1
+    assert parse_protocols("s_path,s_tight") == ["s_path", "s_tight"]
+    settings = EvalSettings(trials=2, steps_per_100m=30, **NO_JITTER)
+    res = {n: run_protocol(n, ConstantPolicy(1.0), settings) for n in ("s_path", "s_tight")}
+    path_keys = {"deviation", "rms_deviation", "max_deviation", "average_speed", "completion_rate"}
+    for name, budget in (("s_path", 33), ("s_tight", 39)):
+        r = res[name]
+        s = r.summary
+        assert path_keys <= set(s) and set(s) == set(res["s_path"].summary)
+        assert s["n_trials"] == 2 and s["completion_rate"] == 0.0 and s["timeout_rate"] == 1.0
+        assert s["steps_rolled_out"] == budget
+        assert torch.equal(r.layout.waypoints[0], path_waypoints(name))
+        xy, valid = r.steps["pose"][..., :2], r.steps["valid"]
+        dev = metrics.trajectory_deviation(xy, metrics.dense_reference(name), valid)
+        np.testing.assert_allclose(r.trials["deviation"], dev.numpy(), atol=1e-5)
+        assert s["deviation"] == pytest.approx(float(dev.mean()), abs=1e-5)
+        speed = metrics.average_speed(r.steps["speed"], valid)
+        assert s["average_speed"] == pytest.approx(float(speed.mean()), abs=1e-5)
+        assert s["average_speed"] == pytest.approx(0.83, abs=0.02)
+    assert res["s_tight"].summary["deviation"] > 2 * res["s_path"].summary["deviation"]
+    metrics_json = {"meta": {"policy": {"name": "x"}}}
+    metrics_json.update({n: r.summary for n, r in res.items()})
+    text = render_report(metrics_json)
+    assert "## Tight S path (beyond the paper)" in text and "| s_tight |" in text
+    fig = tmp_path / "paths.png"
+    from deepsea_rl.plotting import plot_path_following
+
+    plot_path_following({n: r.as_tensordict() for n, r in res.items()}, fig)
+    assert fig.stat().st_size > 0
 
 
 def test_straight_policy_collides_on_obstructed_line():
@@ -222,13 +270,16 @@ def test_cli_runs_a_checkpoint(tmp_path):
 
 # ------------------------------------------------------------------------------ policies
 def test_policy_registry_and_exported_actor(tmp_path, monkeypatch):
-    """Registered names, whole-module exports and a missing classical baseline all resolve."""
+    """Registered names, whole-module pickles (opt-in only) and a missing classical baseline."""
     register_policy("half", lambda cfg: ConstantPolicy(0.5), overwrite=True)
     assert load_policy({"name": "half"}).value.tolist() == [0.5] * 4
     assert load_policy("straight").policy_info["privileged_keys"] == []
     actor = make_actor()
     torch.save(actor, tmp_path / "actor_export.pt")
-    exported = load_policy(str(tmp_path / "actor_export.pt"))
+    with pytest.raises(CheckpointError, match=r"actor_export\.pt.*pickled Python objects"):
+        load_policy(str(tmp_path / "actor_export.pt"))  # unpickling a module can run code
+    with pytest.warns(UserWarning, match="allow_unsafe"):
+        exported = load_policy(str(tmp_path / "actor_export.pt"), allow_unsafe=True)
     assert exported.policy_info["kind"] == "exported"
     monkeypatch.setitem(sys.modules, "deepsea_rl.baselines.classical", None)
     with pytest.raises(PolicyError, match="policy 'classical' is unavailable"):
@@ -290,6 +341,7 @@ def test_compare_groups_runs_by_n(tmp_path):
         metrics = {
             "meta": {"nstep": n, "train_seed": i, "seed": 0, "trials": 500},
             "straight": {"deviation": dev, "average_speed": 0.8},
+            "s_tight": {"completion_rate": 0.5, "deviation": 2 * dev, "average_speed": 0.65},
             "multidir": {
                 "directions_deg": [0.0, 90.0],
                 "completion_rate": {
@@ -308,6 +360,13 @@ def test_compare_groups_runs_by_n(tmp_path):
     assert dev5["diff_vs_baseline"]["mean"] == pytest.approx(-0.28)
     md = cmp["groups"]["5"]["metrics"]["multidir_completion"]
     assert md["per_task"]["0"]["mean"] == pytest.approx(1.0)
+    tight5 = cmp["groups"]["5"]["metrics"]
+    assert tight5["s_tight_deviation"]["values"] == [0.24, 0.28]
+    assert tight5["s_tight_speed"]["mean"] == pytest.approx(0.65)
+    assert tight5["s_tight_completion"]["mean"] == pytest.approx(0.5)
+    text = render_comparison(cmp)
+    assert "## Tight S path" in text
+    assert "| n = 5 (2 seeds) | 50.0 ± 0.0 [50.0, 50.0] % | 0.260 ± 0.028 [0.240, 0.280] |" in text
     relabelled = compare_runs(dirs, labels=["a", "a", "b", ""], reps=10)
     assert relabelled["labels"] == ["5", "a", "b"]
 

@@ -30,6 +30,12 @@ OVERRIDES = [
     "env.max_steps=150",
     "algo.actor_hidden=[64,64]",
     "algo.critic_hidden=[64,64]",
+    # the recipe is pinned here, not inherited from conf/algo/td3.yaml, so a change of the
+    # project defaults cannot silently change what this test checks
+    "algo.gamma=0.95",
+    "algo.exploration_sigma_min=0.0",
+    "algo.critic_layer_norm=false",
+    "algo.actor_tie_sides=false",
     "algo.actor_lr=1e-3",
     "algo.critic_lr=1e-3",
     "algo.tau=0.005",
@@ -43,6 +49,7 @@ OVERRIDES = [
     "train.frames=100000",
     "train.progress=false",
     "train.export=false",
+    "train.validate_every_frames=null",  # the 30 m task has no room for ROE/OPE validation
     "logger=none",
 ]
 

@@ -17,6 +17,7 @@ from deepsea_rl.metrics import (
     polyline_distance,
     rms_deviation,
     s_path,
+    s_tight,
     straight_path,
     trajectory_deviation,
     trajectory_spread,
@@ -32,13 +33,43 @@ def test_straight_path_waypoints():
 
 
 def test_s_path_waypoints():
-    """The S path waypoints lie on y = 10 sin(2 pi x / 50) every 10 m, starting at the origin."""
+    """The S path waypoints lie on y = 10 sin(2 pi x / 100) every 10 m, starting at the origin."""
     wp = s_path()
+    assert wp.shape == (11, 2)
+    assert wp[0].tolist() == [0.0, 0.0]
+    expected = 10 * torch.sin(2 * math.pi * wp[:, 0].double() / 100)
+    assert torch.allclose(wp[:, 1].double(), expected, atol=1e-5)
+    assert wp[1].tolist() == pytest.approx([10.0, 10 * math.sin(2 * math.pi / 10)], abs=1e-5)
+    assert wp[1, 1].item() == pytest.approx(5.877853, abs=1e-5)
+
+
+def test_s_tight_waypoints():
+    """The tight S path waypoints lie on y = 10 sin(2 pi x / 50) every 10 m."""
+    wp = s_tight()
     assert wp.shape == (11, 2)
     assert wp[0].tolist() == [0.0, 0.0]
     expected = 10 * torch.sin(2 * math.pi * wp[:, 0].double() / 50)
     assert torch.allclose(wp[:, 1].double(), expected, atol=1e-5)
-    assert wp[1, 1].item() == pytest.approx(10 * math.sin(2 * math.pi * 10 / 50), abs=1e-5)
+    assert wp[1].tolist() == pytest.approx([10.0, 10 * math.sin(2 * math.pi / 5)], abs=1e-5)
+    assert wp[1, 1].item() == pytest.approx(9.510565, abs=1e-5)
+    assert torch.equal(s_path(wavelength=50.0), wp)
+
+
+def test_dense_reference_kinds_and_bad_kind():
+    """Aliases pick the right curve; an unknown kind names itself and the valid choices."""
+    s = dense_reference("s_path")
+    assert s.shape == (1001, 2)
+    assert torch.equal(dense_reference("s"), s) and torch.equal(dense_reference("S-path"), s)
+    assert s[250].tolist() == pytest.approx([25.0, 10.0], abs=1e-4)  # crest of the one full S
+    t = dense_reference("s_tight")
+    assert torch.equal(dense_reference("s-tight"), t)
+    assert t[125].tolist() == pytest.approx([12.5, 10.0], abs=1e-4)  # first crest, lambda = 50
+    assert t[250, 1].item() == pytest.approx(0.0, abs=1e-4)
+    assert torch.all(dense_reference("straight")[:, 1] == 0)
+    with pytest.raises(ValueError, match="'zigzag'") as err:
+        dense_reference("zigzag")
+    for name in ("straight", "s_path", "s_tight"):
+        assert repr(name) in str(err.value)
 
 
 def test_offset_trajectory_deviation_is_exact():
@@ -54,21 +85,27 @@ def test_offset_trajectory_deviation_is_exact():
         assert torch.allclose(out, torch.full((2,), 0.3), atol=1e-6), fn.__name__
 
 
-def test_points_on_s_curve_have_zero_deviation_against_dense_reference():
-    """Points on the true S curve are < 1e-3 m from the dense reference."""
+@pytest.mark.parametrize("kind, wavelength", [("s_path", 100.0), ("s_tight", 50.0)])
+def test_points_on_s_curve_have_zero_deviation_against_dense_reference(kind, wavelength):
+    """Points on the true S curves are < 1e-3 m from the dense reference."""
     g = torch.Generator().manual_seed(1)
     x = torch.rand(1, 500, generator=g, dtype=torch.float64) * 100
-    y = 10 * torch.sin(2 * math.pi * x / 50)
+    y = 10 * torch.sin(2 * math.pi * x / wavelength)
     xy = torch.stack([x, y], -1).float()
-    dev = max_deviation(xy, dense_reference("s"))
+    dev = max_deviation(xy, dense_reference(kind))
     assert dev.item() < 1e-3
 
 
 def test_s_curve_chords_are_not_the_reference():
-    """The 10 m waypoint chords are far (> 0.5 m) from the S curve at its crest."""
-    crest = torch.tensor([[12.5, 10.0]])
-    assert polyline_distance(crest, s_path()).item() > 0.5
-    assert polyline_distance(crest, dense_reference("s")).item() < 1e-3
+    """The 10 m waypoint chords miss the S crests; the dense references pass through them."""
+    # s_path crest (25, 10) lies above the flat chord (20, y) - (30, y), y = 10 sin(2 pi / 5)
+    crest = torch.tensor([[25.0, 10.0]])
+    chord_gap = 10 * (1 - math.sin(2 * math.pi / 5))  # 0.4894 m
+    assert polyline_distance(crest, s_path()).item() == pytest.approx(chord_gap, abs=1e-5)
+    assert polyline_distance(crest, dense_reference("s_path")).item() < 1e-3
+    tight_crest = torch.tensor([[12.5, 10.0]])
+    assert polyline_distance(tight_crest, s_tight()).item() > 0.5
+    assert polyline_distance(tight_crest, dense_reference("s_tight")).item() < 1e-3
 
 
 def test_point_beyond_segment_endpoints():
@@ -100,7 +137,7 @@ def test_polyline_distance_chunking_matches_direct():
     """Many points (chunked internally) give the same distances as a per-point loop."""
     g = torch.Generator().manual_seed(0)
     pts = torch.rand(40, 300, 2, generator=g) * 120 - 10
-    ref = dense_reference("s")
+    ref = dense_reference("s_tight")
     d = polyline_distance(pts, ref)
     idx = [(0, 0), (17, 123), (39, 299)]
     for i, j in idx:

@@ -10,6 +10,7 @@ import torch
 from deepsea_rl.config import RobotParams, ScenarioConfig
 from deepsea_rl.scenarios import (
     KIND_IDS,
+    TEST_PATHS,
     blocks_segment,
     endpoint_clearance,
     path_layouts,
@@ -112,28 +113,73 @@ def test_directional_layouts_block_the_line(direction):
     assert lay.start[:, 2].abs().max() <= math.radians(10) + 1e-6
 
 
+def test_test_path_registry():
+    """SPEC §6: s_path y = 10 sin(2π x / 100), min radius 25 m; s_tight λ = 50 m, 6.3 m."""
+    assert list(TEST_PATHS) == ["straight", "s_path", "s_tight"]
+    assert TEST_PATHS["s_path"] == (10.0, 100.0) and TEST_PATHS["s_tight"] == (10.0, 50.0)
+    assert TEST_PATHS["straight"].amplitude == 0.0
+    # 1 / (A (2π/λ)^2) = λ^2 / (4 π^2 A): 1000 / (4 π^2) and 250 / (4 π^2)
+    assert TEST_PATHS["s_path"].min_radius == pytest.approx(1000 / (4 * math.pi**2))
+    assert TEST_PATHS["s_path"].min_radius == pytest.approx(25.33, abs=0.01)
+    assert TEST_PATHS["s_tight"].min_radius == pytest.approx(6.33, abs=0.01)
+    assert TEST_PATHS["straight"].min_radius == math.inf
+
+
 def test_path_waypoints():
-    """Straight: (10,0)..(100,0); S: y = 10 sin(2π x / 50) every 10 m."""
+    """Straight: (10,0)..(100,0); S: y = 10 sin(2π x / 100); tight S: y = 10 sin(2π x / 50)."""
     straight = path_waypoints("straight")
     assert straight.shape == (10, 2) and straight[-1].tolist() == [100.0, 0.0]
+    assert torch.all(straight[:, 1] == 0)
     s = path_waypoints("s_path")
-    assert s[0].tolist() == pytest.approx([10.0, 10 * math.sin(2 * math.pi / 5)], abs=1e-5)
+    assert s.shape == (10, 2)
+    assert s[0].tolist() == pytest.approx([10.0, 10 * math.sin(2 * math.pi / 10)], abs=1e-5)
+    assert s[0, 1].item() == pytest.approx(5.877853, abs=1e-5)
+    assert s[1, 1].item() == pytest.approx(10 * math.sin(2 * math.pi / 5), abs=1e-5)
+    assert s[4, 1].item() == pytest.approx(0.0, abs=1e-5)  # x = 50: half way, back on the axis
+    assert s[6, 1].item() == pytest.approx(-10 * math.sin(2 * math.pi / 5), abs=1e-5)  # x = 70
     assert s[-1, 1].item() == pytest.approx(0.0, abs=1e-4)
+    t = path_waypoints("s_tight")
+    assert t.shape == (10, 2)
+    assert t[0].tolist() == pytest.approx([10.0, 10 * math.sin(2 * math.pi / 5)], abs=1e-5)
+    assert t[0, 1].item() == pytest.approx(9.510565, abs=1e-5)
+    assert t[1, 1].item() == pytest.approx(10 * math.sin(4 * math.pi / 5), abs=1e-5)
+    assert t[-1, 1].item() == pytest.approx(0.0, abs=1e-4)
+    assert torch.equal(path_waypoints("s_path", wavelength=50.0), t)
 
 
-def test_path_layout_budget_and_jitter():
+@pytest.mark.parametrize(
+    "kind, budget, wavelength", [("s_path", 654, 100.0), ("s_tight", 772, 50.0)]
+)
+def test_path_layout_budget_and_jitter(kind, budget, wavelength):
     """600 steps per 100 m of path; start jitter within ±1 m and ±10° of the path tangent."""
     gen = torch.Generator().manual_seed(0)
     straight = path_layouts("straight", 200, gen)
     assert straight.max_steps.unique().tolist() == [600]
     assert straight.start[:, :2].abs().max() <= 1.0
     assert straight.start[:, 2].abs().max() <= math.radians(10) + 1e-6
-    s = path_layouts("s_path", 200, gen)
-    pts = torch.cat((torch.zeros(1, 2), path_waypoints("s_path")))
+    s = path_layouts(kind, 200, gen)
+    pts = torch.cat((torch.zeros(1, 2), path_waypoints(kind)))
     length = (pts[1:] - pts[:-1]).norm(dim=-1).sum().item()
-    assert s.max_steps[0].item() == math.ceil(6 * length)
-    assert (s.start[:, 2] - math.atan(10 * 2 * math.pi / 50)).abs().max() <= math.radians(10) + 1e-6
+    assert s.max_steps[0].item() == math.ceil(6 * length) == budget
+    tangent = math.atan(10 * 2 * math.pi / wavelength)
+    assert (s.start[:, 2] - tangent).abs().max() <= math.radians(10) + 1e-6
+    assert s.start[:, :2].abs().max() <= 1.0
     assert s.obstacles.shape == (200, 0, 3) and s.num_waypoints.unique().tolist() == [10]
+    assert torch.equal(s.waypoints[0], path_waypoints(kind))
+
+
+def test_unknown_path_names_the_choices():
+    """An unknown path name raises a ValueError naming it and every valid path."""
+    for call in (
+        lambda: path_waypoints("s"),
+        lambda: path_layouts("zigzag", 2, torch.Generator().manual_seed(0)),
+    ):
+        with pytest.raises(ValueError, match="unknown path") as err:
+            call()
+        for name in ("straight", "s_path", "s_tight"):
+            assert repr(name) in str(err.value)
+    with pytest.raises(ValueError, match="'zigzag'"):
+        path_waypoints("zigzag")
 
 
 @pytest.mark.parametrize(

@@ -14,6 +14,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from hydra.errors import HydraException
 from tensordict import TensorDict
+from tiny import TINY_AGENT
 
 from deepsea_rl.checkpoint import CheckpointError, load_actor, load_checkpoint, save_checkpoint
 from deepsea_rl.logging_utils import read_scalars
@@ -22,15 +23,7 @@ from deepsea_rl.training import OUTCOMES, train
 ROOT = Path(__file__).resolve().parent.parent
 CONF = ROOT / "conf"
 TINY = [
-    "algo.num_envs=4",
-    "algo.steps_per_batch=8",  # 32 frames per collector batch
-    "algo.warmup_frames=96",
-    "algo.actor_hidden=[8,8]",
-    "algo.critic_hidden=[8,8]",
-    "algo.batch_size=32",
-    "algo.buffer_size=1000",
-    "algo.num_threads=1",
-    "env.max_steps=40",  # episodes end within 40 steps: several per env
+    *TINY_AGENT,
     "train.frames=320",
     "train.log_every_frames=64",
     "train.progress=false",

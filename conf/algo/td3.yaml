@@ -1,7 +1,9 @@
 # algo group: TD3 + Dynamic Multi-Step Update (SPEC §5, Table 4) and the training pipeline.
-# Table 4 values are marked [T4]; [R] = reconstructed / ours.
+# Table 4 values are marked [T4]; [R] = reconstructed / ours; [D] = the project default differs
+# from Table 4 on measurements (docs/experiments.md; README "Defaults vs Table 4"). The literal
+# Table 4 is the preset algo=td3_paper.
 name: td3
-gamma: 0.95  # [T4] discount
+gamma: 0.99  # [D] discount (Table 4: 0.95, a horizon of ~8 m at 0.8 m/s; obstacles need more)
 actor_lr: 1.0e-4  # [T4]
 critic_lr: 1.0e-4  # [T4]
 tau: 0.0005  # [T4] Polyak rate of the target networks
@@ -12,11 +14,14 @@ noise_clip: 0.5  # [T4] clip c of the smoothing noise
 exploration_sigma: 0.1  # [T4] sigma2; decays as sigma2 * decay^(t / decay_every), t = env frames
 exploration_decay: 0.9  # [T4]
 exploration_decay_every: 5000  # [T4] env frames
+exploration_sigma_min: 0.05  # [D] floor of the decayed sigma (Table 4: none, below 0.01 after ~110 k frames)
 policy_delay: 2  # [T4] actor + target update every 2nd critic update
 nstep: 5  # [T4] n of the n-step (DMSU) target; the paper compares 1..6, 5 is its best
 loss_function: l2  # critic loss (l2 = MSE, smooth_l1, l1)
 actor_hidden: [128, 128]  # [R] hidden widths (not given; SPEC suggests 256: 1.4x slower, no better)
 critic_hidden: [128, 128]  # [R]
+critic_layer_norm: true  # [D] LayerNorm after each hidden layer of both critics (not in the paper)
+actor_tie_sides: false  # [R] one actor output per side, copied to both its tracks (measured worse)
 # pipeline [R]
 num_envs: 64  # parallel envs of the batched MiningEnv (env.num_envs follows this value)
 steps_per_batch: 8  # batched env steps per collector batch: frames_per_batch = num_envs * this
@@ -28,4 +33,8 @@ device: cpu  # cpu | cuda | cuda:N
 num_threads: 1  # torch.set_num_threads; 2 measured slower here (small matmuls, shared cores)
 matmul_precision: highest  # float32 matmuls; medium = bf16 on AMX CPUs (1.5x faster at 256 wide)
 fused_adam: true  # single-kernel Adam
+# torch.compile the env step (MiningEnv compile_step): auto = after 1000 eager env steps (short
+# runs and tests stay eager), true = from the first step, false = never; ~4x faster at 64 envs
+env_compile_step: auto
+update_impl: fast  # fast: deepsea_rl.fast_td3 (TD3Loss maths, bit-identical, faster); torchrl: TD3Loss calls
 compile: false  # torch.compile the update (true or a dict of kwargs); 1.2-2x SLOWER on this CPU

@@ -1,0 +1,80 @@
+"""Per-protocol mean and 95 % CI over training seeds, next to the issue's targets.
+
+    python docs/experiments/seeds_table.py <eval dir> [<eval dir> ...] [--baseline <eval dir>]
+
+Each directory is an ``evaluate.py`` output (``metrics.json``) of one training seed, all on the
+same test set (``seed=0``, 500 trials). The CI is Student's t over seeds (n - 1 dof); with 3
+seeds it is wide. ``--baseline`` adds a column for one reference evaluation (e.g. the
+classical controller). Prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+#: (label, protocol, key, format, target) -- target: (">=" | "<=", value) from the issue.
+ROWS = (
+    ("obstacles completion", "obstacles", "completion_rate", "pct", (">=", 0.96)),
+    ("obstacles collisions", "obstacles", "collision_rate", "pct", ("<=", 0.02)),
+    (
+        "multidir average completion",
+        "multidir",
+        ("completion_rate", "average"),
+        "pct",
+        (">=", 0.96),
+    ),
+    ("straight deviation (m)", "straight", "deviation", "f3", ("<=", 0.20)),
+    ("straight speed (m/s)", "straight", "average_speed", "f3", (">=", 0.78)),
+    ("s_path completion", "s_path", "completion_rate", "pct", (">=", 0.98)),
+    ("s_path deviation (m)", "s_path", "deviation", "f3", ("<=", 0.40)),
+    ("s_path speed (m/s)", "s_path", "average_speed", "f3", (">=", 0.75)),
+    ("s_tight completion", "s_tight", "completion_rate", "pct", (">=", 0.90)),
+)
+
+
+def value(metrics: dict, protocol: str, key) -> float:
+    node = metrics[protocol]
+    for k in key if isinstance(key, tuple) else (key,):
+        node = node[k]
+    return float(node)
+
+
+def fmt(x: float, kind: str) -> str:
+    return f"{100 * x:.1f} %" if kind == "pct" else f"{x:.3f}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("dirs", nargs="+", type=Path)
+    ap.add_argument("--baseline", type=Path, default=None)
+    args = ap.parse_args()
+    runs = [json.loads((d / "metrics.json").read_text()) for d in args.dirs]
+    base = json.loads((args.baseline / "metrics.json").read_text()) if args.baseline else None
+    head = "| protocol | per seed | mean [95 % CI] | target | every seed meets it |"
+    head += " baseline |" if base else ""
+    print(head)
+    print("|---" * (6 if base else 5) + "|")
+    for label, proto, key, kind, (op, target) in ROWS:
+        vals = np.array([value(m, proto, key) for m in runs])
+        mean = vals.mean()
+        if len(vals) > 1:
+            half = stats.t.ppf(0.975, len(vals) - 1) * vals.std(ddof=1) / math.sqrt(len(vals))
+        else:
+            half = float("nan")
+        ok = np.all(vals >= target) if op == ">=" else np.all(vals <= target)
+        per = ", ".join(fmt(v, kind) for v in vals)
+        ci = f"{fmt(mean, kind)} [{fmt(mean - half, kind)}, {fmt(mean + half, kind)}]"
+        row = f"| {label} | {per} | {ci} | {op} {fmt(target, kind)} | {'yes' if ok else 'no'} |"
+        if base:
+            row += f" {fmt(value(base, proto, key), kind)} |"
+        print(row)
+
+
+if __name__ == "__main__":
+    main()
