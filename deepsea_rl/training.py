@@ -235,6 +235,15 @@ def _validate_more(a: Mapping[str, Any], t: Mapping[str, Any], need: Any) -> Non
     for key in ("progress", "save_buffer", "export"):
         v = t.get(key, True)
         need(isinstance(v, bool), f"train.{key} must be true or false, got {v!r}")
+    ck_frames, ck_min = t.get("checkpoint_every_frames"), t.get("checkpoint_every_minutes")
+    need(
+        ck_frames is None or (_is_int(ck_frames) and ck_frames >= 0),
+        f"train.checkpoint_every_frames must be null or an integer >= 0, got {ck_frames!r}",
+    )
+    need(
+        ck_min is None or (_is_num(ck_min) and ck_min >= 0),
+        f"train.checkpoint_every_minutes must be null or a number >= 0, got {ck_min!r}",
+    )
 
 
 # ---------------------------------------------------------------------------- components
@@ -828,14 +837,6 @@ class _Trainer:
         cfg, a, t, c = self.cfg, self.a, self.t, self.comp
         # periodic checkpoints: every train.checkpoint_every_frames and/or _minutes (null/0 = off)
         ck_min, ck_frames = t.get("checkpoint_every_minutes"), t.get("checkpoint_every_frames")
-        if ck_frames is not None and not (_is_int(ck_frames) and ck_frames >= 0):
-            raise ValueError(
-                f"train.checkpoint_every_frames must be null or an integer >= 0, got {ck_frames!r}"
-            )
-        if ck_min is not None and not (_is_num(ck_min) and ck_min >= 0):
-            raise ValueError(
-                f"train.checkpoint_every_minutes must be null or a number >= 0, got {ck_min!r}"
-            )
         (self.run_dir / "resolved_config.yaml").write_text(OmegaConf.to_yaml(cfg))
         logger = make_logger(cfg.get("logger"), self.run_dir, _exp_name(cfg), cfg)
         collector = make_collector(c, cfg, self.counters.frames)
