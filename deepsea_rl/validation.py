@@ -31,6 +31,7 @@ import torch
 from torch import nn
 
 from deepsea_rl.config import EnvConfig
+from deepsea_rl.evaluation import reference_path, rollout, trial_metrics
 from deepsea_rl.scenarios import Layout, path_layouts, sample_layouts
 
 __all__ = [
@@ -121,8 +122,6 @@ def build_validation_set(
     settings: ValidationSettings | Mapping[str, Any] | None, env_config: EnvConfig
 ) -> ValidationSet:
     """Draw the validation layouts (CPU, deterministic in ``settings.seed`` and the row counts)."""
-    from deepsea_rl.evaluation import reference_path
-
     if not isinstance(settings, ValidationSettings):
         settings = ValidationSettings.from_mapping(settings)
     parts: list[Layout] = []
@@ -168,8 +167,6 @@ def run_validation(actor: nn.Module, vset: ValidationSet) -> dict[str, float]:
     Adds ``"score"`` (:func:`validation_score`) and ``"wall_s"`` (seconds). Uses its own env and
     generators: the training RNG streams are not touched.
     """
-    from deepsea_rl.evaluation import rollout, trial_metrics
-
     t0 = time.perf_counter()
     device = next(iter(actor.parameters()), torch.empty(0)).device
     steps = rollout(

@@ -24,7 +24,6 @@ one would be marked ``xfail(strict=True)`` (none is, today). ``pytest tests/test
 from __future__ import annotations
 
 import json
-import os
 import re
 import subprocess
 import sys
@@ -41,7 +40,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 from tensordict.nn import TensorDictModuleBase
-from tiny import TINY_AGENT
+from tiny import TINY_AGENT, subprocess_env
 from torch import nn
 
 import deepsea_rl.evaluation as evaluation_module
@@ -758,10 +757,8 @@ CLI_CASES = [  # (script, args, exit status, pattern); 2 = our error line, 1 = H
 
 
 def _cli_env() -> dict[str, str]:
-    """The user's environment: no HYDRA_FULL_ERROR (conftest sets it), repo on the path."""
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    env["OMP_NUM_THREADS"] = "1"
+    """:func:`tiny.subprocess_env` with wandb disabled."""
+    env = subprocess_env()
     env["WANDB_MODE"] = "disabled"
     return env
 

@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 import torch
 from tensordict import TensorDict
+from tiny import subprocess_env
 
 from deepsea_rl.checkpoint import load_training_checkpoint
 
@@ -48,13 +49,6 @@ COMMON = [
     "train.export=false",
     "++train.validate_every_frames=null",
 ]
-
-
-def _env() -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    env["OMP_NUM_THREADS"] = "1"
-    return env
 
 
 def _wait_for(predicate, timeout: float, proc: subprocess.Popen, poll: float) -> bool:
@@ -92,7 +86,7 @@ def test_sigkill_then_resume_loses_at_most_one_interval(tmp_path, moment):
         [sys.executable, str(ROOT / "train.py"), *COMMON, "train.frames=100000000"]
         + [f"hydra.run.dir={run}"],
         cwd=tmp_path,
-        env=_env(),
+        env=subprocess_env(),
         stdout=log,
         stderr=subprocess.STDOUT,
     )
@@ -138,7 +132,7 @@ def test_sigkill_then_resume_loses_at_most_one_interval(tmp_path, moment):
         [sys.executable, str(ROOT / "train.py"), *COMMON, f"train.frames={target}"]
         + [f"resume={run}", f"hydra.run.dir={resumed}"],
         cwd=tmp_path,
-        env=_env(),
+        env=subprocess_env(),
         capture_output=True,
         text=True,
         timeout=300,

@@ -18,6 +18,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 from tensordict import TensorDict
+from tiny import TINY_AGENT
 from torch import nn
 
 from deepsea_rl.agent import (
@@ -249,15 +250,9 @@ def test_tiny_training_run_is_identical_with_either_update(tmp_path):
     from deepsea_rl.training import train
 
     tiny = [
-        "algo.num_envs=4",
-        "algo.steps_per_batch=8",
+        *TINY_AGENT,
         "algo.warmup_frames=64",
-        "algo.actor_hidden=[8,8]",
-        "algo.critic_hidden=[8,8]",
-        "algo.batch_size=32",
-        "algo.buffer_size=1000",
         "algo.sample_chunk=3",
-        "env.max_steps=40",
         "train.frames=192",
         "train.log_every_frames=64",
         "train.progress=false",

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
+from tiny import TINY_AGENT
 
 from deepsea_rl.training import train
 
@@ -23,15 +24,8 @@ pytest.importorskip("wandb")
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 TINY = [
-    "algo.num_envs=4",
-    "algo.steps_per_batch=8",
+    *TINY_AGENT,
     "algo.warmup_frames=64",
-    "algo.actor_hidden=[8,8]",
-    "algo.critic_hidden=[8,8]",
-    "algo.batch_size=32",
-    "algo.buffer_size=1000",
-    "algo.num_threads=1",
-    "env.max_steps=40",
     "train.frames=128",
     "train.log_every_frames=64",
     "train.progress=false",

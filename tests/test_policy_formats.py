@@ -9,7 +9,6 @@ code-running pickle unless ``allow_unsafe=true``.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -18,7 +17,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig, OmegaConf
-from tiny import TINY_AGENT
+from tiny import TINY_AGENT, subprocess_env
 
 from deepsea_rl.checkpoint import CheckpointError, load_actor, safe_load
 from deepsea_rl.export import export_actor
@@ -44,18 +43,11 @@ EVAL = [
 ]
 
 
-def _env() -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    env["OMP_NUM_THREADS"] = "1"
-    return env
-
-
 def _evaluate(*args: str, out: Path) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, str(ROOT / "evaluate.py"), *args, *EVAL, f"hydra.run.dir={out}"],
         cwd=out.parent,
-        env=_env(),
+        env=subprocess_env(),
         capture_output=True,
         text=True,
         timeout=300,
@@ -69,7 +61,7 @@ def run_dir(tmp_path_factory) -> Path:
     proc = subprocess.run(
         [sys.executable, str(ROOT / "train.py"), *TINY, f"hydra.run.dir={run}"],
         cwd=run.parent,
-        env=_env(),
+        env=subprocess_env(),
         capture_output=True,
         text=True,
         timeout=300,

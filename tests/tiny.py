@@ -1,4 +1,9 @@
-"""Shared overrides of the tiny training runs the tests make (a few hundred frames, 8-wide nets)."""
+"""Shared pieces of the tests: tiny-run overrides and the environment of CLI subprocesses."""
+
+import os
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
 
 #: 4 envs x 8 steps = 32 frames per collector batch, 40-step episodes, 8x8 networks.
 TINY_AGENT = [
@@ -12,3 +17,12 @@ TINY_AGENT = [
     "algo.num_threads=1",
     "env.max_steps=40",  # episodes end within 40 steps: several per env
 ]
+
+
+def subprocess_env() -> dict[str, str]:
+    """A user's environment for ``train.py`` / ``evaluate.py`` subprocesses: the repo on
+    ``PYTHONPATH``, one OpenMP thread, and no ``HYDRA_FULL_ERROR`` (conftest sets it)."""
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env["OMP_NUM_THREADS"] = "1"
+    return env
