@@ -12,8 +12,9 @@ The network actor is ``make_actor(hidden=(128, 128))`` after ``torch.manual_seed
 ``--checkpoint`` names a file; the classical one is ``load_policy("classical")``.
 
 ``--baseline DIR``: a folder holding old copies of any of ``classical.py``
-(``deepsea_rl/baselines``), ``episodes.py`` (``deepsea_rl/evaluation``) and ``env.py``
-(``deepsea_rl``), e.g. ``git show HEAD:deepsea_rl/env.py > DIR/env.py``. They are loaded as
+(``deepsea_rl/baselines``), ``episodes.py`` (``deepsea_rl/evaluation``), ``env.py`` and
+``dynamics.py`` (``deepsea_rl``; an old ``dynamics.py`` is bound into the old ``env.py``, so it
+needs one), e.g. ``git show HEAD:deepsea_rl/env.py > DIR/env.py``. They are loaded as
 separate modules; the ``old`` variant runs the protocol with them (old classical policy, old
 ``chunked_rollout``, old ``MiningEnv``), ``new`` with the working tree. Old and new alternate
 (``--repeats`` rounds), so machine load hits both alike; the script prints the median seconds
@@ -55,7 +56,7 @@ from deepsea_rl.evaluation import protocols as _protocols  # noqa: E402
 from deepsea_rl.policies import load_policy  # noqa: E402
 
 #: Old copies looked for in ``--baseline DIR`` (``rollout.py`` = an old ``episodes.py``).
-BASELINE_FILES = ("classical.py", "rollout.py", "episodes.py", "env.py")
+BASELINE_FILES = ("dynamics.py", "classical.py", "rollout.py", "episodes.py", "env.py")
 
 
 def _load_module(path: Path, name: str) -> ModuleType:
@@ -70,6 +71,18 @@ def _load_module(path: Path, name: str) -> ModuleType:
     return module
 
 
+def _with_module(name: str, module: ModuleType, path: Path, key: str) -> ModuleType:
+    """Import ``path`` while ``sys.modules[name]`` is ``module`` (an old ``env.py`` binds the
+    old ``dynamics`` functions this way), then restore the package's own module."""
+    saved = sys.modules.get(name)
+    sys.modules[name] = module
+    try:
+        return _load_module(path, f"_eval_speed_old_{key}")
+    finally:
+        if saved is not None:
+            sys.modules[name] = saved
+
+
 def load_baseline(directory: Path) -> dict[str, ModuleType]:
     """The old modules found in ``directory`` (keys: ``classical``, ``rollout``, ``env``)."""
     found = {}
@@ -77,7 +90,12 @@ def load_baseline(directory: Path) -> dict[str, ModuleType]:
         path = directory / fname
         if path.is_file():
             key = "rollout" if fname == "episodes.py" else fname[:-3]
-            found[key] = _load_module(path, f"_eval_speed_old_{key}")
+            if key == "env" and "dynamics" in found:
+                found[key] = _with_module("deepsea_rl.dynamics", found["dynamics"], path, key)
+            else:
+                found[key] = _load_module(path, f"_eval_speed_old_{key}")
+    if "dynamics" in found and "env" not in found:
+        raise SystemExit(f"--baseline {directory}: an old dynamics.py needs an old env.py too")
     if not found:
         raise SystemExit(f"--baseline {directory}: none of {BASELINE_FILES} there")
     if "env" in found:
@@ -136,7 +154,8 @@ def _bits(t: torch.Tensor) -> torch.Tensor:
 
 
 def identical(a: Any, b: Any) -> list[str]:
-    """Names of the per-trial columns / per-step records that differ bit for bit (NaN = NaN)."""
+    """Names of the per-trial columns / per-step records (the trials' own steps, ``valid``)
+    that differ bit for bit (NaN = NaN)."""
     bad = []
     if list(a.trials) != list(b.trials):
         bad.append(f"trial columns {list(a.trials)} vs {list(b.trials)}")
@@ -151,8 +170,13 @@ def identical(a: Any, b: Any) -> list[str]:
             bad.append(f"trials[{key}]")
     if a.steps.batch_size != b.steps.batch_size:
         return [*bad, f"steps shape {tuple(a.steps.batch_size)} vs {tuple(b.steps.batch_size)}"]
+    valid = a.steps.get("valid")
+    if not torch.equal(valid, b.steps.get("valid")):
+        return [*bad, "steps[valid]"]
     for key in a.steps.keys(include_nested=True, leaves_only=True):
-        x, y = a.steps.get(key), b.steps.get(key)
+        # steps after a trial's end are "whatever the env produced" (frozen rows: see
+        # MiningEnv.set_active_rows), so only the trial's own steps must agree
+        x, y = a.steps.get(key)[valid], b.steps.get(key)[valid]
         if x.dtype != y.dtype or not torch.equal(_bits(x), _bits(y)):
             bad.append(f"steps[{key}]")
     return bad

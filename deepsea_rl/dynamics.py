@@ -225,6 +225,7 @@ def substep(
     c: PhysicsConstants,
     dt: float | None = None,
     explicit_substeps: int = 0,
+    with_slip: bool = True,
 ) -> RobotState:
     """Advance one physics substep of ``dt`` (default ``c.dt``).
 
@@ -232,6 +233,10 @@ def substep(
     ``(I - dt J) Δ = dt f`` (default) or, with ``explicit_substeps = K > 0``, ``K`` explicit
     Euler steps of ``dt / K`` (the fine reference integrator of the acceptance tests).
     The pose uses the midpoint heading of the substep and the new velocities.
+
+    ``with_slip=False`` (implicit step only) skips the end-of-substep slip and returns
+    ``state.slip`` unchanged: the next substep recomputes the slip from the velocities, so
+    ``control_step`` only needs it after its last substep.
     """
     h = c.dt if dt is None else dt
     wheel = state.wheel_speed + xi * (wheel_cmd - state.wheel_speed)
@@ -257,6 +262,8 @@ def substep(
     x = x + h * v * torch.cos(mid)
     y = y + h * v * torch.sin(mid)
     psi = psi + h * w
+    if not with_slip:
+        return RobotState(x, y, psi, v, w, wheel, state.slip)
     # Slip reported at the end of the substep, consistent with the new velocities.
     hb = c.half_gauge
     ground = torch.stack((v - w * hb, v - w * hb, v + w * hb, v + w * hb), dim=-1)
@@ -282,9 +289,16 @@ def control_step(
         c: precomputed constants.
         explicit_substeps: 0 for the production implicit step, K > 0 for the fine reference.
     """
+    last = c.substeps - 1
     for k in range(c.substeps):
         state = substep(
-            state, wheel_cmd, xi[:, k], resistance, c, explicit_substeps=explicit_substeps
+            state,
+            wheel_cmd,
+            xi[:, k],
+            resistance,
+            c,
+            explicit_substeps=explicit_substeps,
+            with_slip=k == last,  # only the last substep's slip is observed (SPEC §2.3)
         )
     return state
 

@@ -48,6 +48,12 @@ _log = logging.getLogger(__name__)
 
 REWARD_TERMS = ("r_tf", "r_v", "r_oa", "r_slip")
 EVENTS = ("goal", "collision", "timeout")
+#: ATen's elementwise float32 CPU kernels run in unrolled SIMD chunks of 32 values (AVX-512;
+#: 16 with AVX2) and finish a tensor's last ``numel mod 32`` values in a scalar loop, whose
+#: transcendental functions may round differently. :meth:`MiningEnv.set_active_rows` keeps the
+#: last ``num_envs mod ACTIVE_BLOCK`` rows last and every other row inside whole chunks, so a
+#: row is computed by the same code path as in the full batch (bit-identical results).
+ACTIVE_BLOCK = 32
 
 
 @dataclass(frozen=True)
@@ -391,6 +397,7 @@ class MiningEnv(EnvBase):
         self._f_rand = zeros.clone()
         self._observation = torch.zeros(n, 12, device=dev)
         self._rows = torch.arange(n, device=dev)
+        self._active: tuple | None = None  # rows stepped (set_active_rows); None = all
 
     def _set_seed(self, seed: int | None) -> None:
         self._generator.manual_seed(int(seed) if seed is not None else 0)
@@ -496,7 +503,7 @@ class MiningEnv(EnvBase):
             n, self.params, self._f_rand, self._generator, device=self.device
         )
         lay = self._layout
-        robot, out, d_rt, d_ro, waypoint, steps, obs = self._run_transition(
+        args = (
             self._robot,
             action.to(self._robot.x.dtype),
             xi,
@@ -509,8 +516,12 @@ class MiningEnv(EnvBase):
             lay.max_steps,
             lay.obstacles,
             lay.obstacle_mask,
-            self._constants,
         )
+        if self._active is None:
+            result = self._run_transition(*args, self._constants)
+        else:
+            result = self._active_transition(args, self._active)
+        robot, out, d_rt, d_ro, waypoint, steps, obs = result
         self._robot, self._steps, self._observation = robot, steps, obs
         info = self._info(robot, d_rt, d_ro, out, out, out[K.TERMINAL])
         self._waypoint = waypoint  # after _info: the info reports the step's target
@@ -528,7 +539,73 @@ class MiningEnv(EnvBase):
             device=self.device,
         )
 
+    def set_active_rows(self, alive: torch.Tensor | None) -> None:
+        """Step only the rows of ``alive`` (plus the batch's last ``n mod 32`` rows).
+
+        For evaluation rollouts on the eager CPU env: once most episodes are over, later steps
+        compute the transition only for the live rows and leave the others **frozen** (state,
+        observation and step count unchanged; they report ``done`` with a timeout, i.e.
+        ``truncated``, and zero reward). The live rows' results are bit-identical to stepping
+        the whole batch (tests/test_env.py): the random draws stay full-batch, and the rows
+        are packed so that each one runs the same kernel path (see :data:`ACTIVE_BLOCK`).
+        ``None`` (or any call on a compiled step or a non-CPU device, where it is a no-op)
+        steps every row. A reset clears it.
+        """
+        if alive is None or self.device.type != "cpu" or self._transition is not transition:
+            self._active = None
+            return
+        n = self.batch_size[0]
+        if tuple(alive.shape) != (n,):
+            raise ValueError(f"set_active_rows needs a [{n}] bool mask, got {tuple(alive.shape)}")
+        head = n - n % ACTIVE_BLOCK  # rows that sit in whole SIMD chunks of the full batch
+        live = alive[:head].nonzero().squeeze(1)
+        m = live.numel()
+        if m == head:
+            self._active = None
+            return
+        pad = (-m) % ACTIVE_BLOCK  # fill the last chunk with copies of a live row
+        rows = torch.arange(head, n, device=self.device)
+        fill = live[:1].expand(pad if m else 0)
+        idx = torch.cat((live, fill, rows))
+        # where each stepped row's result goes back (the copies are not written back)
+        real = torch.cat((torch.arange(m), torch.arange(m + fill.numel(), idx.numel())))
+        self._active = (idx, real.to(self.device), idx[real.to(self.device)])
+
+    def _active_transition(self, args: tuple, active: tuple) -> tuple:
+        """``transition`` on the active rows only, scattered back into full-batch results."""
+        n = self.batch_size[0]
+        idx, real, dest = active
+
+        def take(a: object) -> object:
+            if a is None:
+                return None
+            if isinstance(a, RobotState):
+                return RobotState(*(f.index_select(0, idx) for f in a))
+            return a.index_select(0, idx)
+
+        robot, out, d_rt, d_ro, waypoint, steps, obs = transition(
+            *(take(a) for a in args), self._constants
+        )
+
+        def put(sub: torch.Tensor, base: torch.Tensor | None = None, fill: bool = False):
+            if base is None:
+                base = torch.full((n, *sub.shape[1:]), fill, dtype=sub.dtype, device=sub.device)
+            return base.index_copy(0, dest, sub.index_select(0, real))
+
+        frozen = {K.DONE, "timeout"}  # frozen rows: done, as a truncation
+        out = {k: put(v, fill=k in frozen) for k, v in out.items()}
+        return (
+            RobotState(*(put(new, old) for new, old in zip(robot, self._robot, strict=True))),
+            out,
+            put(d_rt),
+            put(d_ro),
+            put(waypoint, self._waypoint),
+            put(steps, self._steps),
+            put(obs, self._observation),
+        )
+
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        self._active = None
         n = self.batch_size[0]
         mask = tensordict.get("_reset", None) if tensordict is not None else None
         mask = (

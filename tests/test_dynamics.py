@@ -16,6 +16,7 @@ from deepsea_rl.dynamics import (
     control_step,
     initial_state,
     simulate,
+    substep,
     traction_and_derivative,
     velocity_derivatives,
 )
@@ -230,3 +231,20 @@ def test_wheel_command_eq10_by_hand():
 
     a = torch.tensor([-1.0, 0.0, 1.0, 2.0, -3.0])
     assert wheel_command(a, 4.0).tolist() == [0.0, 2.0, 4.0, 4.0, 0.0]
+
+
+def test_control_step_skipping_intermediate_slips_changes_no_bit():
+    """control_step (slip only after the last substep) equals substeps that all compute it."""
+    c = PhysicsConstants.from_params()
+    g = torch.Generator().manual_seed(3)
+    state = initial_state(64)
+    for _ in range(5):
+        cmd = torch.rand(64, 4, generator=g) * 2.0
+        xi = 0.8 + 0.2 * torch.rand(64, c.substeps, 4, generator=g)
+        res = torch.rand(64, generator=g) * 100.0
+        full = state
+        for k in range(c.substeps):
+            full = substep(full, cmd, xi[:, k], res, c, with_slip=True)
+        state = control_step(state, cmd, xi, res, c)
+        for a, b in zip(state, full, strict=True):
+            assert torch.equal(a, b)

@@ -273,3 +273,47 @@ def test_fixed_layout_size_mismatch():
     """A fixed layout whose size differs from num_envs is refused by name."""
     with pytest.raises(ValueError, match="num_envs"):
         MiningEnv(EnvConfig(num_envs=3), fixed_layout=layout([[10.0, 0.0]], n=2))
+
+
+def _play(env: MiningEnv, actions: torch.Tensor, freeze: bool) -> list:
+    """Step ``env`` through ``actions`` [T, B, 4]; with ``freeze``, only the live rows."""
+    from tensordict import TensorDict
+
+    env.reset()
+    n = env.batch_size[0]
+    alive = torch.ones(n, dtype=torch.bool)
+    steps = []
+    for a in actions:
+        nxt = env.step(TensorDict({"action": a}, batch_size=[n])).get("next")
+        steps.append((alive.clone(), nxt))
+        alive = alive & ~nxt.get("done").reshape(n)
+        if freeze:
+            env.set_active_rows(alive)
+    return steps
+
+
+def test_set_active_rows_leaves_live_rows_bit_identical():
+    """Stepping only the live rows gives the live rows exactly the full-batch results."""
+    from deepsea_rl.scenarios import sample_layouts
+
+    g = torch.Generator().manual_seed(5)
+    n = 70  # 64 packed rows + a tail of 6
+    lay = sample_layouts("ope", n, g)
+    lay.max_steps[:] = torch.randint(3, 40, (n,), generator=g)
+    actions = torch.rand(40, n, 4, generator=g) * 2 - 1
+    full = _play(MiningEnv(EnvConfig(num_envs=n), fixed_layout=lay, seed=2), actions, False)
+    env = MiningEnv(EnvConfig(num_envs=n), fixed_layout=lay, seed=2)
+    packed = _play(env, actions, True)
+    assert env._active is not None  # it did pack
+    for (alive, a), (_, b) in zip(full, packed, strict=True):
+        for key in a.keys(include_nested=True, leaves_only=True):
+            assert torch.equal(a.get(key)[alive], b.get(key)[alive]), key
+    dead = ~packed[-1][0]
+    assert dead.any() and bool(packed[-1][1].get("done")[dead].all())  # frozen rows report done
+
+
+def test_set_active_rows_rejects_a_wrong_mask():
+    """A mask of the wrong size is a clear error."""
+    env = MiningEnv(EnvConfig(num_envs=4))
+    with pytest.raises(ValueError, match=r"\[4\] bool mask"):
+        env.set_active_rows(torch.ones(3, dtype=torch.bool))
