@@ -569,7 +569,7 @@ class MiningEnv(EnvBase):
         idx = torch.cat((live, fill, rows))
         # where each stepped row's result goes back (the copies are not written back)
         real = torch.cat((torch.arange(m), torch.arange(m + fill.numel(), idx.numel())))
-        self._active = (idx, real.to(self.device), idx[real.to(self.device)])
+        self._active = (idx, real, idx[real])  # CPU only, so no device moves
 
     def _active_transition(self, args: tuple, active: tuple) -> tuple:
         """``transition`` on the active rows only, scattered back into full-batch results."""

@@ -167,9 +167,9 @@ def run_episodes(
 
     The policy acts deterministically without grad; ``policy.bind_env(env)`` /
     ``policy.bind(env)`` is called once after the reset when present, and the policy sees the
-    layout (privileged) under ``"layout"``. Steps after an env's first ``done`` still run while
-    another row of its block of 32 is alive (``MiningEnv.set_active_rows``; later they stay
-    frozen), and ``alive`` tells the hook. Returns the number of steps played.
+    layout (privileged) under ``"layout"``. After an env's first ``done`` its row is frozen
+    (``MiningEnv.set_active_rows``: the live rows' results stay bit-identical) and ``alive``
+    tells the hook. Returns the number of steps played.
     """
     n = int(env.batch_size[0])
     alive = torch.ones(n, dtype=torch.bool, device=env.device)
@@ -187,7 +187,7 @@ def run_episodes(
             nxt = env.step(td).get("next")
             hook(t, action, nxt, alive)
             alive = alive & ~nxt.get("done").reshape(n)
-            env.set_active_rows(alive)  # finished blocks stop stepping (bit-identical)
+            env.set_active_rows(alive)  # finished rows stop stepping (bit-identical)
             used = t + 1
             td = nxt
             n_alive = int(alive.sum())
