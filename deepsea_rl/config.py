@@ -181,10 +181,15 @@ class NoiseConfig:
 
     mu: float = 0.5  # m
     enabled: bool = True
+    # [R] false (SPEC §2.1): the nearest obstacle is picked and detected from the noisy
+    # coordinates; true: picked and detected by true distance, then observed from the noisy
+    # coordinates of that one (the plain-torch reference of SPEC §5; evidence switch)
+    nearest_by_true_distance: bool = False
 
     def __post_init__(self) -> None:
         _check_positive(self, "mu", allow_zero=True)
         _check_bool(self, "enabled")
+        _check_bool(self, "nearest_by_true_distance")
 
 
 @dataclass
@@ -235,9 +240,14 @@ class ScenarioConfig:
     endpoint_clearance: float = 5.0  # m, extra surface clearance beyond R_eff + D_safe [R]
     ope_probability: float = 0.5  # DTE: chance an episode is OPE [R]
     max_resample: int = 64  # rejection-sampling rounds before giving up (raises)
+    # [R] false: OPE's first obstacle (Eq. 16) is placed in the start's frame, so it always
+    # intersects the start-target segment; true: from the origin, as Eq. 16 reads literally (it
+    # then misses the segment in some layouts; the plain-torch reference of SPEC §5)
+    ope_from_origin: bool = False
 
     def __post_init__(self) -> None:
         _check_positive(self, "target_distance")
+        _check_bool(self, "ope_from_origin")
         _check_positive(
             self, "start_radius", "obstacle_margin", "endpoint_clearance", allow_zero=True
         )

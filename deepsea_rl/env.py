@@ -12,6 +12,7 @@ the timeout when ``EnvConfig.timeout_is_terminal`` (the paper's choice, Eq. 18).
 from __future__ import annotations
 
 import logging
+import math
 import numbers
 import time
 import warnings
@@ -68,6 +69,7 @@ class StepConstants:
     safety_radius: float  # m, R_eff + D_safe
     timeout_is_terminal: bool
     waypoint_pass_switch: bool = True
+    nearest_by_true_distance: bool = False  # NoiseConfig switch (SPEC §2.1 literal: False)
 
     @classmethod
     def from_config(cls, cfg: EnvConfig, physics: PhysicsConstants) -> StepConstants:
@@ -81,6 +83,7 @@ class StepConstants:
             safety_radius=r.effective_radius + r.safety_distance,
             timeout_is_terminal=cfg.timeout_is_terminal,
             waypoint_pass_switch=cfg.waypoint_pass_switch,
+            nearest_by_true_distance=cfg.noise.nearest_by_true_distance,
         )
 
 
@@ -118,13 +121,45 @@ def observe(
         target = target + noise[:, 2:4]
         obs_xy = obs_xy + noise[:, 4:].reshape(obs_xy.shape)
     d_rt, phi_rt = relative_bearing(pos, robot.heading, target)
-    d_ro, phi_ro, _ = nearest_obstacle(
-        pos, robot.heading, obs_xy, obstacles[..., 2], mask, c.detection_radius
-    )
+    if noise is not None and c.nearest_by_true_distance and obs_xy.shape[-2] > 0:
+        d_ro, phi_ro = _observe_true_nearest(robot, pos, obstacles, obs_xy, mask, c)
+    else:
+        d_ro, phi_ro, _ = nearest_obstacle(
+            pos, robot.heading, obs_xy, obstacles[..., 2], mask, c.detection_radius
+        )
     hb = c.physics.half_gauge
     v_left = robot.speed - robot.yaw_rate * hb
     v_right = robot.speed + robot.yaw_rate * hb
     return build_observation(d_rt, d_ro, phi_rt, phi_ro, v_left, v_right, acc_x, acc_w, robot.slip)
+
+
+def _observe_true_nearest(
+    robot: RobotState,
+    noisy_pos: torch.Tensor,
+    obstacles: torch.Tensor,
+    noisy_xy: torch.Tensor,
+    mask: torch.Tensor,
+    c: StepConstants,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(D_RO m, φ_RO rad) of the obstacle nearest by *true* distance, seen through the noise.
+
+    The obstacle is picked and detected (surface distance < ``detection_radius``) from the true
+    coordinates; its reported distance and bearing come from the noisy ones (clamped to the
+    detection radius). Not detected: ``D_RO = detection_radius``, ``φ_RO = π/2``, as in
+    :func:`nearest_obstacle`.
+    """
+    true_pos = torch.stack((robot.x, robot.y), dim=-1)
+    _, _, idx = nearest_obstacle(
+        true_pos, robot.heading, obstacles[..., :2], obstacles[..., 2], mask, c.detection_radius
+    )
+    detected = idx >= 0
+    pick = idx.clamp(min=0).unsqueeze(-1)
+    dist, angle = relative_bearing(noisy_pos, robot.heading, noisy_xy)
+    surface = (dist - obstacles[..., 2]).gather(-1, pick).squeeze(-1)
+    phi = angle.gather(-1, pick).squeeze(-1)
+    d_ro = torch.where(detected, surface.clamp(max=c.detection_radius), c.detection_radius)
+    phi_ro = torch.where(detected, phi, math.pi / 2)
+    return d_ro, phi_ro
 
 
 def passed_waypoint(

@@ -223,9 +223,11 @@ def _obstacle_layouts(
 
     obstacles = _resample_until_clear(redraw(), start, target, clearance, redraw, cfg)
     if k > 0 and bool(ope.any()):
+        # Eq. 16 in the start's frame (always blocks), or literally from the origin
+        frame_origin = torch.zeros_like(start[:, :2]) if cfg.ope_from_origin else start[:, :2]
 
         def redraw_first() -> torch.Tensor:
-            return _blocking_obstacle(start[:, :2], target, cfg, gen).unsqueeze(1)
+            return _blocking_obstacle(frame_origin, target, cfg, gen).unsqueeze(1)
 
         first = _resample_until_clear(redraw_first(), start, target, clearance, redraw_first, cfg)
         obstacles = obstacles.clone()

@@ -129,6 +129,47 @@ def test_noise_on_perturbs_observation_within_bound():
     assert torch.equal(noisy[:, 4:], exact[:, 4:])  # speeds and slips carry no noise
 
 
+def _observe_with_noise(obstacles, obstacle_shift, true_pick: bool) -> torch.Tensor:
+    """Eq. 9 observation of a robot at the origin (heading 0) whose obstacles' noise is given."""
+    from dataclasses import replace
+
+    from deepsea_rl.dynamics import initial_state
+    from deepsea_rl.env import observe
+
+    env = fixed_env(layout([[60.0, 0.0]], obstacles))
+    consts = replace(env._constants, nearest_by_true_distance=true_pick)
+    obs = torch.tensor([obstacles], dtype=torch.float32)
+    noise = torch.cat((torch.zeros(1, 4), torch.tensor([obstacle_shift]).view(1, -1)), dim=-1)
+    zero = torch.zeros(1)
+    return observe(
+        initial_state(1),
+        zero,
+        zero,
+        torch.tensor([[60.0, 0.0]]),
+        obs,
+        torch.ones(1, len(obstacles), dtype=torch.bool),
+        noise,
+        consts,
+    )[0]
+
+
+@pytest.mark.parametrize("true_pick", [False, True])
+def test_nearest_obstacle_pick_noisy_or_true(true_pick):
+    """A (true 15 m, noisy 17 m) vs B (16 m): SPEC picks B by noisy distance, the switch A."""
+    obs = _observe_with_noise([[20.0, 0.0, 5.0], [0.0, 21.0, 5.0]], [2.0, 0.0, 0.0, 0.0], true_pick)
+    d_ro, phi = (17.0, 0.0) if true_pick else (16.0, -math.pi / 2)
+    assert obs[1].item() == pytest.approx(d_ro / 15 - 1, abs=1e-6)
+    assert obs[3].item() == pytest.approx(phi / math.pi, abs=1e-6)
+
+
+@pytest.mark.parametrize("true_pick", [False, True])
+def test_detection_by_noisy_or_true_distance(true_pick):
+    """True surface 29.5 m, noisy 30.5 m: undetected from noise; by true distance, seen at 30 m."""
+    obs = _observe_with_noise([[34.5, 0.0, 5.0]], [1.0, 0.0], true_pick)
+    assert obs[1].item() == pytest.approx(1.0)  # D_RO = 30 m either way (clamped)
+    assert obs[3].item() == pytest.approx(0.0 if true_pick else 0.5)
+
+
 def test_goal_terminates_with_plus_60():
     """Driving straight at a target 8 m ahead: goal, terminated, not truncated, reward +60."""
     outs = drive(fixed_env(layout([[8.0, 0.0]])))

@@ -46,6 +46,22 @@ def test_ope_first_obstacle_always_blocks():
     assert blocking(layouts("ope"))[:, 0].all()
 
 
+def test_ope_from_origin_misses_the_segment_sometimes():
+    """Eq. 16 from the origin (start jittered 5 m) misses the segment in a few % of layouts."""
+    gen = torch.Generator().manual_seed(0)
+    literal = sample_layouts("ope", N, gen, ScenarioConfig(ope_from_origin=True))
+    miss = 1.0 - blocking(literal)[:, 0].float().mean().item()
+    print(f"OPE first obstacle from the origin misses the segment in {miss:.3f} of layouts")
+    assert 0.02 < miss < 0.2
+
+
+def test_ope_from_origin_equals_start_frame_when_start_is_origin():
+    """With the start at the origin, both placements of Eq. 16 give the same layouts."""
+    cfgs = [ScenarioConfig(start_radius=0.0, ope_from_origin=o) for o in (False, True)]
+    a, b = (sample_layouts("ope", 64, torch.Generator().manual_seed(5), c) for c in cfgs)
+    assert torch.equal(a.obstacles, b.obstacles)
+
+
 def test_roe_rarely_blocks_compared_to_ope():
     """ROE: one obstacle blocks the line in ~11 % of draws (any of 3: ~31 %), OPE in 100 %."""
     blk = blocking(layouts("roe"))

@@ -19,3 +19,4 @@ scenarios:  # ScenarioConfig (SPEC §4); angles in degrees, distances in m
   endpoint_clearance: 5.0  # m, extra surface clearance beyond R_eff + D_safe [R]
   ope_probability: 0.5  # DTE only: chance an episode is OPE [R]
   max_resample: 64  # rejection-sampling rounds before giving up (raises)
+  ope_from_origin: false  # [R] true: Eq. 16 from the origin (the SPEC §5 reference); false: from the start (always blocks)

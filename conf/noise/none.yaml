@@ -2,3 +2,4 @@
 # observations). mu keeps its default so `noise=none noise.enabled=true` equals `noise=default`.
 mu: 0.5  # m (unused while enabled is false)
 enabled: false
+nearest_by_true_distance: false  # see noise/default.yaml
