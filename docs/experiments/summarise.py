@@ -7,7 +7,10 @@ Every sub-directory ``<setting>_s<seed>`` of the probe root is one training run 
 ``resolved_config.yaml``. Runs are grouped by ``<setting>``; at each validation point the mean,
 min and max over seeds are taken. Writes ``probes.csv`` (every row of every run, with setting and
 seed), ``probes.md`` (a table at the last frame count all seeds of a setting reached) and
-``probes.png`` (mean curves with min-max bands).
+``probes.png`` (mean curves with min-max bands). With ``--paired default`` it also writes
+``paired.md``: every other setting minus the ``default`` run of the same seed, per seed, at
+each ``--frames`` point (a difference of the same sign on every seed is the only kind read as
+real at 3 seeds).
 """
 
 from __future__ import annotations
@@ -59,6 +62,38 @@ def at_frames(rows: list[dict[str, float]], frames: float) -> dict[str, float] |
     return best if abs(best["frames"] - frames) <= 0.1 * frames else None
 
 
+PAIRED_COLUMNS = ("ope/success", "ope/collision", "straight/speed", "s_path/deviation", "score")
+
+
+def paired_table(
+    runs: dict[str, dict[int, list[dict[str, float]]]],
+    base: str,
+    frames: list[float] | None,
+) -> list[str]:
+    """Markdown rows: setting minus ``base`` of the same seed ("a / b / c" over shared seeds)."""
+    lines = [
+        "| setting | frames | seeds | " + " | ".join(PAIRED_COLUMNS) + " |",
+        "|---" * (len(PAIRED_COLUMNS) + 3) + "|",
+    ]
+    for setting, seeds in runs.items():
+        if setting == base:
+            continue
+        shared = [s for s in seeds if s in runs[base]]
+        if not shared:
+            continue
+        points = frames or [min(seeds[s][-1]["frames"] for s in shared)]
+        for f in points:
+            pairs = [(s, at_frames(seeds[s], f), at_frames(runs[base][s], f)) for s in shared]
+            pairs = [(s, a, b) for s, a, b in pairs if a and b]
+            if not pairs:
+                continue
+            cells = [" / ".join(f"{a[c] - b[c]:+.2f}" for _, a, b in pairs) for c in PAIRED_COLUMNS]
+            seeds_txt = " / ".join(str(s) for s, _, _ in pairs)
+            row = [setting, f"{int(f) // 1000} k", seeds_txt, *cells]
+            lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("root", type=Path)
@@ -66,8 +101,16 @@ def main() -> None:
     ap.add_argument(
         "--frames", type=float, nargs="*", default=None, help="table rows at these frame counts"
     )
+    ap.add_argument(
+        "--paired",
+        default=None,
+        metavar="SETTING",
+        help="also write paired.md: each setting minus this one, same seed, per --frames point",
+    )
     args = ap.parse_args()
     runs = read_runs(args.root)
+    if args.paired is not None and args.paired not in runs:
+        raise SystemExit(f"--paired {args.paired!r}: no such setting under {args.root}")
     args.out.mkdir(parents=True, exist_ok=True)
     with (args.out / "probes.csv").open("w", newline="") as fh:
         w = csv.writer(fh)
@@ -102,6 +145,10 @@ def main() -> None:
             )
     (args.out / "probes.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    if args.paired is not None:
+        paired = paired_table(runs, args.paired, args.frames)
+        (args.out / "paired.md").write_text("\n".join(paired) + "\n")
+        print("\n".join(paired))
     fig, axes = plt.subplots(1, 4, figsize=(18, 4))
     panels = ("score", "ope/success", "roe/success", "straight/speed")
     for ax, col in zip(axes, panels, strict=True):
