@@ -620,6 +620,8 @@ EVAL_CASES = [  # (overrides, pattern); policy=straight unless a policy / checkp
     ("env.noise.mu=nan", r"mu.*nan"),
     ("env.noise.mu=abc", r"mu.*'abc'"),
     ("env.soil.random_resistance=maybe", r"random_resistance.*'maybe'"),
+    ("+env.noise.nearest_by_true_distance=maybe", r"nearest_by_true_distance.*'maybe'"),
+    ("+env.scenarios.ope_from_origin=maybe", r"ope_from_origin.*'maybe'"),
     ("+env.max_steps=0", r"max_steps.*0"),
     ("+env.reward.k1=-1", r"k1.*-1"),
     ("checkpoint={missing}", r"nowhere\.pt.*does not exist"),

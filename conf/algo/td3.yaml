@@ -18,7 +18,7 @@ exploration_sigma_min: 0.05  # [D] floor of the decayed sigma (Table 4: none, be
 policy_delay: 2  # [T4] actor + target update every 2nd critic update
 nstep: 5  # [T4] n of the n-step (DMSU) target; the paper compares 1..6, 5 is its best
 loss_function: l2  # critic loss (l2 = MSE, smooth_l1, l1)
-actor_hidden: [128, 128]  # [R] hidden widths (not given; SPEC suggests 256: 1.4x slower, no better)
+actor_hidden: [128, 128]  # [R] hidden widths (not given; 256: 2.3x the time per frame, not better at 800 k, 3 seeds)
 critic_hidden: [128, 128]  # [R]
 critic_layer_norm: true  # [D] LayerNorm after each hidden layer of both critics (not in the paper)
 actor_tie_sides: false  # [R] one actor output per side, copied to both its tracks (1 seed: fewer

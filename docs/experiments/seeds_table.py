@@ -5,7 +5,9 @@
 Each directory is an ``evaluate.py`` output (``metrics.json``) of one training seed, all on the
 same test set (``seed=0``, 500 trials). The CI is Student's t over seeds (n - 1 dof); with 3
 seeds it is wide. ``--baseline`` adds a column for one reference evaluation (e.g. the
-classical controller). Prints a Markdown table.
+classical controller). ``--versus <eval dir> ...`` (one per seed, same order) prints instead a
+paired table: the first set, the second set, their per-seed differences and whether the second
+set is better on every seed. Prints a Markdown table.
 """
 
 from __future__ import annotations
@@ -49,12 +51,45 @@ def fmt(x: float, kind: str) -> str:
     return f"{100 * x:.1f} %" if kind == "pct" else f"{x:.3f}"
 
 
+def paired(other: list[dict], base: list[dict]) -> None:
+    """Print ``base`` vs ``other`` per seed, their differences and "better on every seed"."""
+    print("| protocol | first (per seed) | second (per seed) | paired difference | second better |")
+    print("|---" * 5 + "|")
+    for label, proto, key, kind, (op, _) in ROWS:
+        a = np.array([value(m, proto, key) for m in base])
+        b = np.array([value(m, proto, key) for m in other])
+        step = 100.0 if kind == "pct" else 1.0
+        diff = " / ".join(f"{step * d:+.1f}" if kind == "pct" else f"{d:+.3f}" for d in b - a)
+        better = (b > a) if op == ">=" else (b < a)  # the target's direction is "better"
+        worse = (b < a) if op == ">=" else (b > a)
+        if better.all():
+            verdict = "on every seed"
+        elif worse.all():
+            verdict = "no: worse on every seed"
+        elif not (better | worse).any():
+            verdict = "equal"
+        else:
+            verdict = f"on {int(better.sum())} of {len(a)} seeds"
+        print(
+            f"| {label} | {' / '.join(fmt(v, kind) for v in a)} | "
+            f"{' / '.join(fmt(v, kind) for v in b)} | {diff} | {verdict} |"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("dirs", nargs="+", type=Path)
     ap.add_argument("--baseline", type=Path, default=None)
+    ap.add_argument("--versus", nargs="+", type=Path, default=None)
     args = ap.parse_args()
     runs = [json.loads((d / "metrics.json").read_text()) for d in args.dirs]
+    if args.versus:
+        if len(args.versus) != len(runs):
+            raise SystemExit(
+                f"--versus needs {len(runs)} dirs (one per seed), got {len(args.versus)}"
+            )
+        paired([json.loads((d / "metrics.json").read_text()) for d in args.versus], runs)
+        return
     base = json.loads((args.baseline / "metrics.json").read_text()) if args.baseline else None
     head = "| protocol | per seed | mean [95 % CI] | target | every seed meets it |"
     head += " baseline |" if base else ""
