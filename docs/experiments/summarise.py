@@ -163,6 +163,7 @@ def main() -> None:
             ax.fill_between(x, lo, hi, alpha=0.2)
         ax.set_title(f"validation {col}")
         ax.set_xlabel("env frames")
+        ax.xaxis.set_major_formatter(lambda x, _pos: f"{x / 1000:.0f} k")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.tight_layout()
