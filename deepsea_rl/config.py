@@ -14,6 +14,11 @@ from typing import Any
 SCENARIOS = ("free", "roe", "ope", "dte")
 
 
+#: Smallest normal float32 (the env's dtype) and the largest reward weight it sums safely.
+_FLOAT32_TINY = 1.1754943508222875e-38
+_MAX_WEIGHT = 1e30
+
+
 def _check_positive(obj: Any, *names: str, allow_zero: bool = False) -> None:
     """Raise ``ValueError`` if any named field is not a finite positive (or non-negative) number."""
     for name in names:
@@ -214,11 +219,19 @@ class RewardConfig:
             self, "k1", "k2", "v_min", "slip_limit", "eps1", "eps2", "eps3", "eps4", allow_zero=True
         )
         _check_positive(self, "goal_radius")
-        if self.eps1 + self.eps2 <= 0:
+        # the env computes Eq. 15 in float32: a normaliser below float32's smallest normal
+        # number rounds to 0 there (0 / 0 = NaN), a weight above 1e30 overflows the sum
+        if self.eps1 + self.eps2 < _FLOAT32_TINY:
             raise ValueError(
-                f"RewardConfig.eps1 + eps2 must be > 0 (it normalises Eq. 15), got "
-                f"{self.eps1!r} + {self.eps2!r}"
+                f"RewardConfig.eps1 + eps2 must be > 0 (it normalises Eq. 15; at least "
+                f"{_FLOAT32_TINY:.3g} in float32), got {self.eps1!r} + {self.eps2!r}"
             )
+        for name in ("eps1", "eps2", "eps3", "eps4"):
+            if getattr(self, name) > _MAX_WEIGHT:
+                raise ValueError(
+                    f"RewardConfig.{name} must be at most {_MAX_WEIGHT:g} (float32 reward), "
+                    f"got {getattr(self, name)!r}"
+                )
         for name in ("timeout_reward", "goal_reward", "collision_reward"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value):

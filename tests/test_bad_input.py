@@ -308,6 +308,16 @@ API_CASES = [
         r"eps1 \+ eps2.*0 \+ 0",
     ),
     Case(
+        "make_env-reward-eps-underflows-float32",
+        lambda f: make_env(num_envs=2, reward={"eps1": 4e-231, "eps2": 0}),
+        r"eps1 \+ eps2.*4e-231 \+ 0",
+    ),
+    Case(
+        "make_env-reward-eps-huge",
+        lambda f: make_env(num_envs=2, reward={"eps3": 1e300}),
+        r"eps3.*1e\+300",
+    ),
+    Case(
         "make_env-obstacles-neg",
         lambda f: make_env(num_envs=2, scenarios={"num_obstacles": -1}),
         r"num_obstacles.*-1",

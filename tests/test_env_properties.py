@@ -92,7 +92,7 @@ def soils(draw) -> SoilParams:
 
 @st.composite
 def rewards(draw) -> RewardConfig:
-    eps1 = draw(_f(0.0, 5.0))
+    eps1 = draw(st.one_of(st.just(0.0), _f(1e-3, 5.0)))  # RewardConfig refuses a sum < 1.2e-38
     return RewardConfig(
         k1=draw(_f(0.0, 10.0)),
         k2=draw(_f(0.0, 5.0)),
