@@ -34,7 +34,7 @@ from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 
 from deepsea_rl.fast_td3 import FastTD3Update
 from deepsea_rl.keys import DONE, STEPS_TO_NEXT_OBS, TERMINAL
-from deepsea_rl.td3_parts import FirstCriticTD3Loss, ScaledTanh, TieSides
+from deepsea_rl.td3_parts import FirstCriticTD3Loss, MirrorIn, MirrorOut, ScaledTanh, TieSides
 
 #: Old name of :class:`~deepsea_rl.td3_parts.ScaledTanh` (full-pickle actors refer to it).
 _ScaledTanh = ScaledTanh
@@ -43,6 +43,8 @@ __all__ = [
     "UPDATE_IMPLS",
     "ExponentialGaussianModule",
     "FirstCriticTD3Loss",
+    "MirrorIn",
+    "MirrorOut",
     "ScaledTanh",
     "TieSides",
     "actor_update_due",
@@ -80,6 +82,7 @@ def make_actor(
     action_low: float = -1.0,
     action_high: float = 1.0,
     tie_sides: bool = False,
+    mirror: bool = False,
 ) -> TensorDictModule:
     """Deterministic actor: ReLU MLP, tanh output scaled to the action bounds.
 
@@ -89,10 +92,20 @@ def make_actor(
     (equal load and contact; the yaw moment sees only side sums), while an untied actor can
     settle on a "diagonal" command (L1 and R2 fast, L2 and R1 slow) whose speed is capped by
     the slower track of each side: see docs/experiments.md.
+
+    ``mirror=True``: the left-right equivariant actor ``π(s) = (f(s) + M_a f(M_s s)) / 2``
+    (:class:`MirrorIn` / :class:`MirrorOut`; ``M_s`` mirrors the observation, ``M_a`` swaps the
+    sides), so ``π(M_s s) = M_a π(s)`` exactly: an actor cannot learn a steering bias to one
+    side. Costs one more actor forward on a doubled batch.
     """
     if tie_sides and action_dim != 4:
         raise ValueError(f"tie_sides needs the 4-track action (L1 L2 R1 R2), got {action_dim}")
-    layers: list[nn.Module] = [
+    if mirror and (obs_dim, action_dim) != (OBS_DIM, ACTION_DIM):
+        raise ValueError(
+            f"mirror needs the SPEC observation (12) and action (4), got {obs_dim}, {action_dim}"
+        )
+    layers: list[nn.Module] = [MirrorIn()] if mirror else []
+    layers += [
         MLP(
             in_features=obs_dim,
             out_features=2 if tie_sides else action_dim,
@@ -103,6 +116,8 @@ def make_actor(
     ]
     if tie_sides:
         layers.append(TieSides())
+    if mirror:
+        layers.append(MirrorOut())
     return TensorDictModule(nn.Sequential(*layers), in_keys=["observation"], out_keys=["action"])
 
 

@@ -243,9 +243,9 @@ def run_facts(config: Mapping[str, Any]) -> dict[str, Any]:
     """The run facts of a training config, as plain fields (``None`` where missing).
 
     ``{"nstep": int | None, "seed": int | None, "scenario": str | None, "gamma": float | None,
-    "timeout_is_terminal": bool | None, "tie_sides": bool}`` read from ``algo.nstep``, ``seed``,
-    ``env.scenario``, ``algo.gamma``, ``env.timeout_is_terminal`` and ``algo.actor_tie_sides``
-    (``False`` when absent). A value of the wrong type counts as missing.
+    "timeout_is_terminal": bool | None, "tie_sides": bool, "mirror": bool}`` read from
+    ``algo.nstep``, ``seed``, ``env.scenario``, ``algo.gamma``, ``env.timeout_is_terminal``,
+    ``algo.actor_tie_sides`` and ``algo.actor_mirror`` (``False`` when absent). A value of the wrong type counts as missing.
     """
     algo, env = _section(config, "algo"), _section(config, "env")
     seed = config.get("seed") if isinstance(config, Mapping) else None
@@ -257,6 +257,7 @@ def run_facts(config: Mapping[str, Any]) -> dict[str, Any]:
         "gamma": None if gamma is None else float(gamma),
         "timeout_is_terminal": _typed(env.get("timeout_is_terminal"), bool),
         "tie_sides": algo.get("actor_tie_sides", False) is True,
+        "mirror": algo.get("actor_mirror", False) is True,
     }
 
 
@@ -276,6 +277,7 @@ def actor_payload(
     obs_dim: int = 12,
     action_dim: int = 4,
     tie_sides: bool = False,
+    mirror: bool = False,
 ) -> dict[str, Any]:
     """The minimal checkpoint dict for ``actor`` (extend it with training state).
 
@@ -284,6 +286,8 @@ def actor_payload(
     spec = {"obs_dim": obs_dim, "action_dim": action_dim, "hidden": list(hidden)}
     if tie_sides:  # absent = False: older checkpoints stay valid
         spec["tie_sides"] = True
+    if mirror:
+        spec["mirror"] = True
     return {
         "format": FORMAT,
         "actor": {k: v.detach().cpu() for k, v in actor.state_dict().items()},
@@ -339,7 +343,12 @@ def load_actor(
     tie = spec.get("tie_sides", False)
     if not isinstance(tie, bool):
         raise CheckpointError(f"checkpoint {str(path)!r} actor_spec.tie_sides={tie!r} is no bool")
-    actor = make_actor(spec["obs_dim"], spec["action_dim"], tuple(spec["hidden"]), tie_sides=tie)
+    mirror = spec.get("mirror", False)
+    if not isinstance(mirror, bool):
+        raise CheckpointError(f"checkpoint {str(path)!r} actor_spec.mirror={mirror!r} is no bool")
+    actor = make_actor(
+        spec["obs_dim"], spec["action_dim"], tuple(spec["hidden"]), tie_sides=tie, mirror=mirror
+    )
     try:
         actor.load_state_dict(data["actor"])
     except (RuntimeError, TypeError, AttributeError) as exc:

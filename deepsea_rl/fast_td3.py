@@ -30,7 +30,8 @@ state after several updates agree.
 
 Supported networks: (nested) ``nn.Sequential`` stacks of ``Linear``, ``LayerNorm``, ``ReLU``,
 ``Tanh``, ``Identity``, :class:`deepsea_rl.td3_parts.ScaledTanh` and
-:class:`deepsea_rl.td3_parts.TieSides` (what
+:class:`deepsea_rl.td3_parts.TieSides`, :class:`~deepsea_rl.td3_parts.MirrorIn` /
+:class:`~deepsea_rl.td3_parts.MirrorOut` (what
 :func:`~deepsea_rl.agent.make_actor` / :func:`~deepsea_rl.agent.make_critics` build); the
 critic module must concatenate its inputs (TorchRL's ``MLP``). Anything else raises
 ``ValueError`` at construction (use ``update_impl: torchrl``). Prioritised weights and loss
@@ -51,7 +52,15 @@ from torchrl.objectives import SoftUpdate, TD3Loss
 from torchrl.objectives.utils import distance_loss
 from torchrl.objectives.value import TD0Estimator
 
-from deepsea_rl.td3_parts import FirstCriticTD3Loss, ScaledTanh, TieSides
+from deepsea_rl.td3_parts import (
+    FirstCriticTD3Loss,
+    MirrorIn,
+    MirrorOut,
+    ScaledTanh,
+    TieSides,
+    mirror_action,
+    mirror_observation,
+)
 
 __all__ = ["FastTD3Update"]
 
@@ -80,6 +89,10 @@ def _leaf_ops(module: nn.Module, prefix: tuple[str, ...]) -> list[tuple]:
         return [("scaled_tanh", prefix, module)]
     if isinstance(module, TieSides):
         return [("tie_sides", prefix, module)]
+    if isinstance(module, MirrorIn):
+        return [("mirror_in", prefix, module)]
+    if isinstance(module, MirrorOut):
+        return [("mirror_out", prefix, module)]
     if isinstance(module, nn.Identity):
         return []
     raise ValueError(
@@ -101,8 +114,8 @@ def _plan(td_module: nn.Module, params: TensorDictBase) -> list[Op]:
             plan.append(("relu",))
         elif kind == "tanh":
             plan.append(("tanh", 1.0, 0.0))
-        elif kind == "tie_sides":
-            plan.append(("tie_sides",))
+        elif kind in ("tie_sides", "mirror_in", "mirror_out"):
+            plan.append((kind,))
         else:
             plan.append(("tanh", float(mod.scale), float(mod.offset)))
     return plan
@@ -124,6 +137,10 @@ def _run(plan: Sequence[Op], x: torch.Tensor, detach: bool = False) -> torch.Ten
             x = F.layer_norm(x, op[3], w, b, op[4])
         elif kind == "tie_sides":  # agent.TieSides: [left, right] -> [l, l, r, r]
             x = x.repeat_interleave(2, dim=-1)
+        elif kind == "mirror_in":  # td3_parts.MirrorIn
+            x = torch.stack((x, mirror_observation(x)), dim=0)
+        elif kind == "mirror_out":  # td3_parts.MirrorOut
+            x = 0.5 * (x[0] + mirror_action(x[1]))
         else:
             x = torch.tanh(x)
             if op[1] != 1.0 or op[2] != 0.0:

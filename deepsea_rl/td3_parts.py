@@ -15,7 +15,15 @@ from tensordict import TensorDictBase
 from torch import nn
 from torchrl.objectives import TD3Loss
 
-__all__ = ["FirstCriticTD3Loss", "ScaledTanh", "TieSides"]
+__all__ = [
+    "FirstCriticTD3Loss",
+    "MirrorIn",
+    "MirrorOut",
+    "ScaledTanh",
+    "TieSides",
+    "mirror_action",
+    "mirror_observation",
+]
 
 
 class ScaledTanh(nn.Module):
@@ -43,6 +51,59 @@ class TieSides(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x.repeat_interleave(2, dim=-1)
+
+
+def mirror_observation(obs: torch.Tensor) -> torch.Tensor:
+    """The SPEC §2.3 observation of the left-right mirrored situation (last dim of 12).
+
+    Mirroring the world about the robot's axis swaps the sides and negates the signed angles:
+    ``φ_RT -> -φ_RT``, ``φ_RO -> -φ_RO``, ``V_L <-> V_R``, ``A_ω -> -A_ω``, slips
+    ``(L1, L2) <-> (R1, R2)``; distances and ``A_x`` stay. With no obstacle detected
+    (``D_RO`` at the detection radius, normalised value 1) ``φ_RO`` is the fixed π/2 of SPEC
+    §2.2, not a bearing, so it stays too. Applying it twice gives ``obs`` back.
+    """
+    x = obs
+    phi_ro = x[..., 3:4]
+    phi_ro = torch.where(x[..., 1:2] >= 1.0, phi_ro, -phi_ro)
+    return torch.cat(
+        (
+            x[..., 0:2],
+            -x[..., 2:3],
+            phi_ro,
+            x[..., 5:6],
+            x[..., 4:5],
+            x[..., 6:7],
+            -x[..., 7:8],
+            x[..., 10:12],
+            x[..., 8:10],
+        ),
+        dim=-1,
+    )
+
+
+def mirror_action(action: torch.Tensor) -> torch.Tensor:
+    """``(L1, L2, R1, R2) -> (R1, R2, L1, L2)``: the track commands of the mirrored robot."""
+    return torch.cat((action[..., 2:4], action[..., 0:2]), dim=-1)
+
+
+class MirrorIn(nn.Module):
+    """``obs [..., 12] -> [2, ..., 12]``: the observation and its mirror image, stacked first.
+
+    With :class:`MirrorOut` at the end of the actor, the network ``f`` becomes the
+    left-right equivariant policy ``π(s) = (f(s) + mirror(f(mirror(s)))) / 2``, so that
+    ``π(mirror(s)) = mirror(π(s))`` holds exactly (SPEC §1.3's robot and §2's sensors are
+    symmetric): a mirror-symmetric situation gets equal commands on both sides.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.stack((x, mirror_observation(x)), dim=0)
+
+
+class MirrorOut(nn.Module):
+    """``[2, ..., 4] -> [..., 4]``: the mean of the action and the mirror of the mirrored one."""
+
+    def forward(self, y: torch.Tensor) -> torch.Tensor:
+        return 0.5 * (y[0] + mirror_action(y[1]))
 
 
 class FirstCriticTD3Loss(TD3Loss):

@@ -117,6 +117,7 @@ class AlgoConfig:
     loss_function: str = "l2"
     critic_layer_norm: bool = False
     actor_tie_sides: bool = False
+    actor_mirror: bool = False
     sample_chunk: int = 64
     num_threads: int | None = None
     fused_adam: bool = False
@@ -185,7 +186,7 @@ class AlgoConfig:
             self.loss_function in LOSS_FUNCTIONS,
             f"algo.loss_function must be one of {LOSS_FUNCTIONS}, got {self.loss_function!r}",
         )
-        for key in ("critic_layer_norm", "actor_tie_sides"):
+        for key in ("critic_layer_norm", "actor_tie_sides", "actor_mirror"):
             v = getattr(self, key)
             _need(isinstance(v, bool), f"algo.{key} must be true or false, got {v!r}")
 

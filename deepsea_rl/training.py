@@ -100,6 +100,7 @@ RESUME_KEYS = (
     "algo.gamma",
     "algo.critic_layer_norm",
     "algo.actor_tie_sides",
+    "algo.actor_mirror",
     "algo.buffer_size",
     "algo.num_envs",
 )
@@ -184,7 +185,9 @@ def _env_config(cfg: Mapping[str, Any]) -> EnvConfig:
 
 def _make_learner(algo: AlgoConfig, device: torch.device) -> tuple[Any, Any, Any]:
     """``(actor, TD3 loss, exploration policy)`` on ``device`` (draws the initial weights)."""
-    actor = make_actor(hidden=algo.actor_hidden, tie_sides=algo.actor_tie_sides).to(device)
+    actor = make_actor(
+        hidden=algo.actor_hidden, tie_sides=algo.actor_tie_sides, mirror=algo.actor_mirror
+    ).to(device)
     critics = make_critics(hidden=algo.critic_hidden, layer_norm=algo.critic_layer_norm)
     critics = [c.to(device) for c in critics]
     loss = make_td3_loss(
@@ -579,7 +582,11 @@ class _Trainer:
         """Checkpoint dict (``deepsea_rl.checkpoint/1``); ``full=False``: actor-only snapshot."""
         c = self.comp
         data = actor_payload(
-            c.actor, list(self.algo.actor_hidden), self.cfg, tie_sides=self.algo.actor_tie_sides
+            c.actor,
+            list(self.algo.actor_hidden),
+            self.cfg,
+            tie_sides=self.algo.actor_tie_sides,
+            mirror=self.algo.actor_mirror,
         )
         data.update(
             frames=self.counters.frames,

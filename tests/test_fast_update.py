@@ -66,9 +66,12 @@ def _agent(
     tau: float = 0.05,
     policy_noise: float = 0.2,
     tie_sides: bool = False,
+    mirror: bool = False,
 ):
     torch.manual_seed(0)
-    actor = make_actor(OBS, ACT, HID, action_low=low, action_high=high, tie_sides=tie_sides)
+    actor = make_actor(
+        OBS, ACT, HID, action_low=low, action_high=high, tie_sides=tie_sides, mirror=mirror
+    )
     critics = make_critics(OBS, ACT, HID, layer_norm=layer_norm)
     loss = make_td3_loss(
         actor,
@@ -132,8 +135,10 @@ def _run_both(a, b, batches, delay: int = 2) -> None:
         {"loss_function": "smooth_l1", "fused": False},
         {"low": -2.0, "high": 0.5, "loss_function": "l1"},
         {"tie_sides": True, "layer_norm": True},
+        {"mirror": True, "layer_norm": True},
+        {"mirror": True, "tie_sides": True, "low": -2.0, "high": 0.5},
     ],
-    ids=["default", "layer_norm", "smooth_l1-unfused", "bounds-l1", "tie_sides"],
+    ids=["default", "layer_norm", "smooth_l1-unfused", "bounds-l1", "tie_sides", "mirror", "mirror-tie"],
 )
 def test_fast_update_equals_torchrl_td3loss(kw):
     """Losses, grads, params, targets, Adam states and RNG equal after 7 updates."""
