@@ -245,7 +245,8 @@ def run_facts(config: Mapping[str, Any]) -> dict[str, Any]:
     ``{"nstep": int | None, "seed": int | None, "scenario": str | None, "gamma": float | None,
     "timeout_is_terminal": bool | None, "tie_sides": bool, "mirror": bool}`` read from
     ``algo.nstep``, ``seed``, ``env.scenario``, ``algo.gamma``, ``env.timeout_is_terminal``,
-    ``algo.actor_tie_sides`` and ``algo.actor_mirror`` (``False`` when absent). A value of the wrong type counts as missing.
+    ``algo.actor_tie_sides`` and ``algo.actor_mirror`` (``False`` when absent). A value of the
+    wrong type counts as missing.
     """
     algo, env = _section(config, "algo"), _section(config, "env")
     seed = config.get("seed") if isinstance(config, Mapping) else None

@@ -255,3 +255,63 @@ def test_exploration_floor_holds_sigma_once_the_decay_passes_it():
     assert float(noise.sigma) == pytest.approx(0.05)
     with pytest.raises(ValueError, match="sigma_min=-0.1"):
         make_exploration_policy(make_actor(hidden=(8,)), sigma_min=-0.1)
+
+
+def test_mirror_observation_by_hand():
+    """Angles and A_ω negated, sides swapped; φ_RO kept when no obstacle is detected."""
+    from deepsea_rl.td3_parts import mirror_action, mirror_observation
+
+    obs = torch.tensor(
+        [
+            [0.1, 0.2, 0.3, -0.4, 0.5, 0.6, 0.7, -0.8, 0.01, 0.02, 0.03, 0.04],
+            [0.1, 1.0, 0.3, 0.5, 0.5, 0.6, 0.7, -0.8, 0.01, 0.02, 0.03, 0.04],
+        ]
+    )
+    want = torch.tensor(
+        [
+            [0.1, 0.2, -0.3, 0.4, 0.6, 0.5, 0.7, 0.8, 0.03, 0.04, 0.01, 0.02],
+            [0.1, 1.0, -0.3, 0.5, 0.6, 0.5, 0.7, 0.8, 0.03, 0.04, 0.01, 0.02],
+        ]
+    )
+    assert torch.equal(mirror_observation(obs), want)
+    assert torch.equal(mirror_observation(want), obs)
+    assert torch.equal(
+        mirror_action(torch.tensor([0.1, 0.2, 0.3, 0.4])), torch.tensor([0.3, 0.4, 0.1, 0.2])
+    )
+
+
+def test_mirror_actor_is_exactly_equivariant_and_symmetric_states_drive_straight():
+    """π(mirror(s)) = mirror(π(s)); a mirror-symmetric state gets equal commands per side."""
+    from deepsea_rl.td3_parts import mirror_action, mirror_observation
+
+    torch.manual_seed(1)
+    actor = make_actor(hidden=(16, 16), mirror=True)
+    plain = make_actor(hidden=(16, 16))
+    obs = torch.rand(64, 12) * 2 - 1
+    net = actor.module
+    assert torch.equal(net(mirror_observation(obs)), mirror_action(net(obs)))
+    assert not torch.allclose(
+        plain.module(mirror_observation(obs)), mirror_action(plain.module(obs))
+    )
+    # straight ahead, no obstacle, equal side speeds and slips, no yaw acceleration
+    sym = torch.tensor([0.5, 1.0, 0.0, 0.5, 0.3, 0.3, 0.1, 0.0, 0.02, 0.01, 0.02, 0.01])
+    a = net(sym)
+    assert torch.equal(a[:2], a[2:]) and a.shape == (4,)
+    assert a.abs().max() <= 1
+
+
+def test_mirror_actor_round_trips_through_a_checkpoint_and_export(tmp_path):
+    """actor_spec records mirror, so load_actor rebuilds it; the exported program agrees."""
+    from deepsea_rl.checkpoint import actor_payload, load_actor, save_checkpoint
+    from deepsea_rl.export import export_actor, load_exported_actor
+
+    actor = make_actor(hidden=(8, 8), mirror=True, tie_sides=True)
+    payload = actor_payload(actor, [8, 8], {}, tie_sides=True, mirror=True)
+    assert payload["actor_spec"]["mirror"] is True
+    save_checkpoint(payload, tmp_path / "a.pt")
+    back = load_actor(tmp_path / "a.pt")
+    obs = torch.rand(3, 12) * 2 - 1
+    want = actor(TensorDict({"observation": obs}, [3]))["action"]
+    assert torch.equal(back(TensorDict({"observation": obs}, [3]))["action"], want)
+    exported = load_exported_actor(export_actor(back, tmp_path / "a.pt2"))
+    torch.testing.assert_close(exported(obs), want)

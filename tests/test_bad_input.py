@@ -156,6 +156,9 @@ def files(tmp_path_factory) -> SimpleNamespace:
     data["actor_spec"]["hidden"] = "abc"
     f.badspec = save_checkpoint(data, d / "badspec.pt")
     data = _actor_data()
+    data["actor_spec"]["mirror"] = "yes"
+    f.badmirror = save_checkpoint(data, d / "badmirror.pt")
+    data = _actor_data()
     data["actor_spec"] = [12, 4]
     f.listspec = save_checkpoint(data, d / "listspec.pt")
     data = _actor_data()
@@ -449,6 +452,11 @@ API_CASES = [
     ),
     Case("load_policy-spec-mismatch", lambda f: load_policy(str(f.mismatch)), r"mismatch\.pt.*16"),
     Case("load_policy-spec-str", lambda f: load_policy(str(f.badspec)), r"badspec\.pt.*'abc'"),
+    Case(
+        "load_policy-spec-mirror",
+        lambda f: load_policy(str(f.badmirror)),
+        r"badmirror\.pt.*actor_spec\.mirror='yes' is no bool",
+    ),
     Case("load_policy-spec-list", lambda f: load_policy(str(f.listspec)), r"listspec\.pt.*\[12"),
     Case("load_policy-format", lambda f: load_policy(str(f.format)), r"'someone_else/3'"),
     Case("load_policy-garbage-pt2", lambda f: load_policy(str(f.garbage_pt2)), r"garbage\.pt2"),

@@ -237,7 +237,13 @@ def test_missing_last_uses_prev(tmp_path):
 
 RUN_CONFIG = {
     "seed": 7,
-    "algo": {"nstep": 3, "gamma": 0.95, "actor_tie_sides": True, "tau": 0.005},
+    "algo": {
+        "nstep": 3,
+        "gamma": 0.95,
+        "actor_tie_sides": True,
+        "actor_mirror": True,
+        "tau": 0.005,
+    },
     "env": {"scenario": "ope", "timeout_is_terminal": False, "num_envs": 4},
     "train": {"frames": 100},
 }
@@ -248,6 +254,7 @@ RUN_FACTS = {
     "gamma": 0.95,
     "timeout_is_terminal": False,
     "tie_sides": True,
+    "mirror": True,
 }
 NO_FACTS = {
     "nstep": None,
@@ -256,11 +263,12 @@ NO_FACTS = {
     "gamma": None,
     "timeout_is_terminal": None,
     "tie_sides": False,
+    "mirror": False,
 }
 
 
 def test_run_facts_are_plain_fields():
-    """run_facts reads the six facts straight from their config keys; None where missing."""
+    """run_facts reads the seven facts straight from their config keys; None where missing."""
     assert run_facts(RUN_CONFIG) == RUN_FACTS
     assert run_facts({}) == NO_FACTS
     assert run_facts({"seed": 1, "algo": {"nstep": 1}}) == {**NO_FACTS, "nstep": 1, "seed": 1}

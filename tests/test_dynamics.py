@@ -248,3 +248,31 @@ def test_control_step_skipping_intermediate_slips_changes_no_bit():
         state = control_step(state, cmd, xi, res, c)
         for a, b in zip(state, full, strict=True):
             assert torch.equal(a, b)
+
+
+def _mirror_state(s):
+    """The robot mirrored about the x axis: y, heading and yaw rate negated, sides swapped."""
+    swap = [2, 3, 0, 1]
+    return type(s)(
+        s.x, -s.y, -s.heading, s.speed, -s.yaw_rate, s.wheel_speed[:, swap], s.slip[:, swap]
+    )
+
+
+def test_physics_is_left_right_mirror_symmetric():
+    """Mirrored state + side-swapped commands and gains step to the mirrored state (the premise
+    of algo.actor_mirror)."""
+    gen = torch.Generator().manual_seed(5)
+    c = PhysicsConstants.from_params(DynamicsParams())
+    s = initial_state(6, x=1.0, y=torch.rand(6, generator=gen), heading=0.3)
+    cmd = torch.rand(6, 4, generator=gen) * W_MAX
+    xi = 0.9 + 0.2 * torch.rand(6, c.substeps, 4, generator=gen)
+    res = torch.rand(6, generator=gen) * 2000.0
+    for _ in range(5):  # a few steps from rest so speed, yaw rate and slip are non-trivial
+        s = control_step(s, cmd, xi, res, c)
+    swap = [2, 3, 0, 1]
+    cmd = torch.rand(6, 4, generator=gen) * W_MAX  # a new command: the gains xi matter
+    out = control_step(s, cmd, xi, res, c)
+    mirrored = control_step(_mirror_state(s), cmd[:, swap], xi[..., swap], res, c)
+    for a, b in zip(_mirror_state(out), mirrored, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    assert out.yaw_rate.abs().max() > 1e-3  # the commands do turn the robot

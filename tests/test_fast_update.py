@@ -138,7 +138,15 @@ def _run_both(a, b, batches, delay: int = 2) -> None:
         {"mirror": True, "layer_norm": True},
         {"mirror": True, "tie_sides": True, "low": -2.0, "high": 0.5},
     ],
-    ids=["default", "layer_norm", "smooth_l1-unfused", "bounds-l1", "tie_sides", "mirror", "mirror-tie"],
+    ids=[
+        "default",
+        "layer_norm",
+        "smooth_l1-unfused",
+        "bounds-l1",
+        "tie_sides",
+        "mirror",
+        "mirror-tie",
+    ],
 )
 def test_fast_update_equals_torchrl_td3loss(kw):
     """Losses, grads, params, targets, Adam states and RNG equal after 7 updates."""
