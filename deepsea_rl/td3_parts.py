@@ -61,6 +61,8 @@ def mirror_observation(obs: torch.Tensor) -> torch.Tensor:
     ``(L1, L2) <-> (R1, R2)``; distances and ``A_x`` stay. With no obstacle detected
     (``D_RO`` at the detection radius, normalised value 1) ``φ_RO`` is the fixed π/2 of SPEC
     §2.2, not a bearing, so it stays too. Applying it twice gives ``obs`` back.
+    (With ``noise.nearest_by_true_distance=true`` a detected obstacle can read exactly 30 m;
+    it is then treated as not detected here, a boundary case of that evidence switch only.)
     """
     x = obs
     phi_ro = x[..., 3:4]

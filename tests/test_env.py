@@ -358,3 +358,43 @@ def test_set_active_rows_rejects_a_wrong_mask():
     env = MiningEnv(EnvConfig(num_envs=4))
     with pytest.raises(ValueError, match=r"\[4\] bool mask"):
         env.set_active_rows(torch.ones(3, dtype=torch.bool))
+
+
+def test_observation_of_the_mirrored_world_is_the_mirrored_observation():
+    """observe() of the world mirrored about x (noise off) = mirror_observation(observe()),
+    with and without a detected obstacle (the premise of algo.actor_mirror)."""
+    from deepsea_rl.dynamics import RobotState
+    from deepsea_rl.env import observe
+    from deepsea_rl.td3_parts import mirror_observation
+
+    gen = torch.Generator().manual_seed(3)
+    env = fixed_env(layout([[60.0, 0.0]], [[20.0, 10.0, 5.0]]))
+    n = 8
+    swap = [2, 3, 0, 1]
+    robot = RobotState(
+        torch.rand(n, generator=gen) * 10,
+        torch.rand(n, generator=gen) * 10 - 5,
+        torch.rand(n, generator=gen) * 2 - 1,
+        torch.rand(n, generator=gen) * 0.8,
+        torch.rand(n, generator=gen) * 0.2 - 0.1,
+        torch.rand(n, 4, generator=gen),
+        torch.rand(n, 4, generator=gen) * 0.3,
+    )
+    mirrored = RobotState(
+        robot.x, -robot.y, -robot.heading, robot.speed, -robot.yaw_rate,
+        robot.wheel_speed[:, swap], robot.slip[:, swap],
+    )  # fmt: skip
+    acc_x, acc_w = torch.rand(n, generator=gen), torch.rand(n, generator=gen) - 0.5
+    target = torch.tensor([[60.0, 7.0]]).expand(n, 2)
+    # obstacle 1 is near (detected from every pose), obstacle 2 beyond the 30 m radius
+    obstacles = torch.tensor([[[20.0, 4.0, 5.0], [5.0, 90.0, 3.0]]]).expand(n, 2, 3)
+    flip = torch.tensor([1.0, -1.0])
+    for mask in (torch.ones(n, 2, dtype=torch.bool), torch.tensor([[False, True]]).expand(n, 2)):
+        obs = observe(robot, acc_x, acc_w, target, obstacles, mask, None, env._constants)
+        obs_m = observe(
+            mirrored, acc_x, -acc_w, target * flip,
+            torch.cat((obstacles[..., :2] * flip, obstacles[..., 2:]), -1), mask, None,
+            env._constants,
+        )  # fmt: skip
+        torch.testing.assert_close(obs_m, mirror_observation(obs), rtol=0, atol=1e-6)
+        assert (obs[:, 1] < 1).all() if mask[0, 0] else (obs[:, 1] == 1).all()
