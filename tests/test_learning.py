@@ -36,6 +36,7 @@ OVERRIDES = [
     "algo.exploration_sigma_min=0.0",
     "algo.critic_layer_norm=false",
     "algo.actor_tie_sides=false",
+    "algo.actor_mirror=false",
     "algo.actor_lr=1e-3",
     "algo.critic_lr=1e-3",
     "algo.tau=0.005",
