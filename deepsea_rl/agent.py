@@ -34,17 +34,26 @@ from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 
 from deepsea_rl.fast_td3 import FastTD3Update
 from deepsea_rl.keys import DONE, STEPS_TO_NEXT_OBS, TERMINAL
-from deepsea_rl.td3_parts import FirstCriticTD3Loss, MirrorIn, MirrorOut, ScaledTanh, TieSides
+from deepsea_rl.td3_parts import (
+    FirstCriticTD3Loss,
+    MirrorIn,
+    MirrorOut,
+    ObstacleFreeMirror,
+    ScaledTanh,
+    TieSides,
+)
 
 #: Old name of :class:`~deepsea_rl.td3_parts.ScaledTanh` (full-pickle actors refer to it).
 _ScaledTanh = ScaledTanh
 
 __all__ = [
+    "MIRROR_MODES",
     "UPDATE_IMPLS",
     "ExponentialGaussianModule",
     "FirstCriticTD3Loss",
     "MirrorIn",
     "MirrorOut",
+    "ObstacleFreeMirror",
     "ScaledTanh",
     "TieSides",
     "actor_update_due",
@@ -61,6 +70,8 @@ __all__ = [
     "update_step",
 ]
 
+#: ``make_actor(mirror=...)`` / ``algo.actor_mirror`` choices: off, everywhere, obstacle-free only.
+MIRROR_MODES = (False, True, "obstacle_free")
 #: ``make_update_fn(impl=...)`` / ``algo.update_impl`` choices.
 UPDATE_IMPLS = ("torchrl", "fast")
 OBS_DIM = 12
@@ -82,7 +93,7 @@ def make_actor(
     action_low: float = -1.0,
     action_high: float = 1.0,
     tie_sides: bool = False,
-    mirror: bool = False,
+    mirror: bool | str = False,
 ) -> TensorDictModule:
     """Deterministic actor: ReLU MLP, tanh output scaled to the action bounds.
 
@@ -96,15 +107,19 @@ def make_actor(
     ``mirror=True``: the left-right equivariant actor ``π(s) = (f(s) + M_a f(M_s s)) / 2``
     (:class:`MirrorIn` / :class:`MirrorOut`; ``M_s`` mirrors the observation, ``M_a`` swaps the
     sides), so ``π(M_s s) = M_a π(s)`` exactly: an actor cannot learn a steering bias to one
-    side. Costs one more actor forward on a doubled batch.
+    side. Costs one more actor forward on a doubled batch. ``mirror="obstacle_free"``: the same
+    only while no obstacle is detected (:class:`ObstacleFreeMirror`); with one in range the
+    actor is free to pick a side to pass it.
     """
     if tie_sides and action_dim != 4:
         raise ValueError(f"tie_sides needs the 4-track action (L1 L2 R1 R2), got {action_dim}")
+    if not any(mirror is m or (isinstance(m, str) and mirror == m) for m in MIRROR_MODES):
+        raise ValueError(f"mirror must be false, true or 'obstacle_free', got {mirror!r}")
     if mirror and (obs_dim, action_dim) != (OBS_DIM, ACTION_DIM):
         raise ValueError(
             f"mirror needs the SPEC observation (12) and action (4), got {obs_dim}, {action_dim}"
         )
-    layers: list[nn.Module] = [MirrorIn()] if mirror else []
+    layers: list[nn.Module] = [MirrorIn()] if mirror is True else []
     layers += [
         MLP(
             in_features=obs_dim,
@@ -116,9 +131,12 @@ def make_actor(
     ]
     if tie_sides:
         layers.append(TieSides())
-    if mirror:
+    if mirror is True:
         layers.append(MirrorOut())
-    return TensorDictModule(nn.Sequential(*layers), in_keys=["observation"], out_keys=["action"])
+    net: nn.Module = nn.Sequential(*layers)
+    if mirror == "obstacle_free":
+        net = nn.Sequential(ObstacleFreeMirror(net))
+    return TensorDictModule(net, in_keys=["observation"], out_keys=["action"])
 
 
 def make_qvalue(

@@ -258,8 +258,13 @@ def run_facts(config: Mapping[str, Any]) -> dict[str, Any]:
         "gamma": None if gamma is None else float(gamma),
         "timeout_is_terminal": _typed(env.get("timeout_is_terminal"), bool),
         "tie_sides": algo.get("actor_tie_sides", False) is True,
-        "mirror": algo.get("actor_mirror", False) is True,
+        "mirror": _mirror_fact(algo.get("actor_mirror", False)),
     }
+
+
+def _mirror_fact(value: Any) -> bool | str:
+    """``algo.actor_mirror`` as a run fact: ``True``, ``"obstacle_free"`` or ``False``."""
+    return value if value is True or value == "obstacle_free" else False
 
 
 def read_run_facts(data: Mapping[str, Any]) -> dict[str, Any]:
@@ -278,7 +283,7 @@ def actor_payload(
     obs_dim: int = 12,
     action_dim: int = 4,
     tie_sides: bool = False,
-    mirror: bool = False,
+    mirror: bool | str = False,
 ) -> dict[str, Any]:
     """The minimal checkpoint dict for ``actor`` (extend it with training state).
 
@@ -288,7 +293,7 @@ def actor_payload(
     if tie_sides:  # absent = False: older checkpoints stay valid
         spec["tie_sides"] = True
     if mirror:
-        spec["mirror"] = True
+        spec["mirror"] = mirror
     return {
         "format": FORMAT,
         "actor": {k: v.detach().cpu() for k, v in actor.state_dict().items()},
@@ -345,8 +350,11 @@ def load_actor(
     if not isinstance(tie, bool):
         raise CheckpointError(f"checkpoint {str(path)!r} actor_spec.tie_sides={tie!r} is no bool")
     mirror = spec.get("mirror", False)
-    if not isinstance(mirror, bool):
-        raise CheckpointError(f"checkpoint {str(path)!r} actor_spec.mirror={mirror!r} is no bool")
+    if not (isinstance(mirror, bool) or mirror == "obstacle_free"):
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} actor_spec.mirror={mirror!r} is not true, false or "
+            "'obstacle_free'"
+        )
     actor = make_actor(
         spec["obs_dim"], spec["action_dim"], tuple(spec["hidden"]), tie_sides=tie, mirror=mirror
     )

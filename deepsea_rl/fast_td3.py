@@ -31,7 +31,7 @@ state after several updates agree.
 Supported networks: (nested) ``nn.Sequential`` stacks of ``Linear``, ``LayerNorm``, ``ReLU``,
 ``Tanh``, ``Identity``, :class:`deepsea_rl.td3_parts.ScaledTanh` and
 :class:`deepsea_rl.td3_parts.TieSides`, :class:`~deepsea_rl.td3_parts.MirrorIn` /
-:class:`~deepsea_rl.td3_parts.MirrorOut` (what
+:class:`~deepsea_rl.td3_parts.MirrorOut`, :class:`~deepsea_rl.td3_parts.ObstacleFreeMirror` (what
 :func:`~deepsea_rl.agent.make_actor` / :func:`~deepsea_rl.agent.make_critics` build); the
 critic module must concatenate its inputs (TorchRL's ``MLP``). Anything else raises
 ``ValueError`` at construction (use ``update_impl: torchrl``). Prioritised weights and loss
@@ -56,10 +56,12 @@ from deepsea_rl.td3_parts import (
     FirstCriticTD3Loss,
     MirrorIn,
     MirrorOut,
+    ObstacleFreeMirror,
     ScaledTanh,
     TieSides,
     mirror_action,
     mirror_observation,
+    no_obstacle_detected,
 )
 
 __all__ = ["FastTD3Update"]
@@ -93,6 +95,8 @@ def _leaf_ops(module: nn.Module, prefix: tuple[str, ...]) -> list[tuple]:
         return [("mirror_in", prefix, module)]
     if isinstance(module, MirrorOut):
         return [("mirror_out", prefix, module)]
+    if isinstance(module, ObstacleFreeMirror):
+        return [("mirror_free", prefix, module)]
     if isinstance(module, nn.Identity):
         return []
     raise ValueError(
@@ -102,9 +106,16 @@ def _leaf_ops(module: nn.Module, prefix: tuple[str, ...]) -> list[tuple]:
 
 def _plan(td_module: nn.Module, params: TensorDictBase) -> list[Op]:
     """Forward plan of a ``TensorDictModule``'s network reading its weights from ``params``."""
+    return _plan_of(td_module.module, ("module",), params)
+
+
+def _plan_of(module: nn.Module, prefix: tuple[str, ...], params: TensorDictBase) -> list[Op]:
+    """Forward plan of ``module`` (at ``prefix`` in ``params``)."""
     plan: list[Op] = []
-    for kind, pre, mod in _leaf_ops(td_module.module, ("module",)):
-        if kind == "linear":
+    for kind, pre, mod in _leaf_ops(module, prefix):
+        if kind == "mirror_free":  # td3_parts.ObstacleFreeMirror: a nested plan of its net
+            plan.append(("mirror_free", _plan_of(mod.net, (*pre, "net"), params)))
+        elif kind == "linear":
             bias = params.get((*pre, "bias")) if mod.bias is not None else None
             plan.append(("linear", params.get((*pre, "weight")), bias))
         elif kind == "layer_norm":
@@ -141,6 +152,9 @@ def _run(plan: Sequence[Op], x: torch.Tensor, detach: bool = False) -> torch.Ten
             x = torch.stack((x, mirror_observation(x)), dim=0)
         elif kind == "mirror_out":  # td3_parts.MirrorOut
             x = 0.5 * (x[0] + mirror_action(x[1]))
+        elif kind == "mirror_free":  # td3_parts.ObstacleFreeMirror
+            y = _run(op[1], torch.stack((x, mirror_observation(x)), dim=0), detach)
+            x = torch.where(no_obstacle_detected(x), 0.5 * (y[0] + mirror_action(y[1])), y[0])
         else:
             x = torch.tanh(x)
             if op[1] != 1.0 or op[2] != 0.0:

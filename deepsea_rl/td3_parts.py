@@ -19,10 +19,12 @@ __all__ = [
     "FirstCriticTD3Loss",
     "MirrorIn",
     "MirrorOut",
+    "ObstacleFreeMirror",
     "ScaledTanh",
     "TieSides",
     "mirror_action",
     "mirror_observation",
+    "no_obstacle_detected",
 ]
 
 
@@ -66,7 +68,7 @@ def mirror_observation(obs: torch.Tensor) -> torch.Tensor:
     """
     x = obs
     phi_ro = x[..., 3:4]
-    phi_ro = torch.where(x[..., 1:2] >= 1.0, phi_ro, -phi_ro)
+    phi_ro = torch.where(no_obstacle_detected(x), phi_ro, -phi_ro)
     return torch.cat(
         (
             x[..., 0:2],
@@ -106,6 +108,31 @@ class MirrorOut(nn.Module):
 
     def forward(self, y: torch.Tensor) -> torch.Tensor:
         return 0.5 * (y[0] + mirror_action(y[1]))
+
+
+def no_obstacle_detected(obs: torch.Tensor) -> torch.Tensor:
+    """``[..., 1]`` bool: the observation's ``D_RO`` is at the detection radius (SPEC §2.2)."""
+    return obs[..., 1:2] >= 1.0
+
+
+class ObstacleFreeMirror(nn.Module):
+    """The actor ``net`` made left-right equivariant where no obstacle is detected.
+
+    ``π(s) = (f(s) + mirror(f(mirror(s)))) / 2`` while no obstacle is in range (path following:
+    a symmetric situation gets equal commands per side, so no steering bias can be learned),
+    ``π(s) = f(s)`` once one is: passing an obstacle that sits dead ahead needs a choice of side,
+    which an equivariant policy cannot make (the state is its own mirror image, so the actor
+    must drive straight at it; measured in docs/experiments.md).
+    """
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.net(torch.stack((x, mirror_observation(x)), dim=0))
+        sym = 0.5 * (y[0] + mirror_action(y[1]))
+        return torch.where(no_obstacle_detected(x), sym, y[0])
 
 
 class FirstCriticTD3Loss(TD3Loss):

@@ -117,7 +117,7 @@ class AlgoConfig:
     loss_function: str = "l2"
     critic_layer_norm: bool = False
     actor_tie_sides: bool = False
-    actor_mirror: bool = False
+    actor_mirror: bool | str = False
     sample_chunk: int = 64
     num_threads: int | None = None
     fused_adam: bool = False
@@ -186,9 +186,14 @@ class AlgoConfig:
             self.loss_function in LOSS_FUNCTIONS,
             f"algo.loss_function must be one of {LOSS_FUNCTIONS}, got {self.loss_function!r}",
         )
-        for key in ("critic_layer_norm", "actor_tie_sides", "actor_mirror"):
+        for key in ("critic_layer_norm", "actor_tie_sides"):
             v = getattr(self, key)
             _need(isinstance(v, bool), f"algo.{key} must be true or false, got {v!r}")
+        m = self.actor_mirror
+        _need(
+            isinstance(m, bool) or m == "obstacle_free",
+            f"algo.actor_mirror must be true, false or obstacle_free, got {m!r}",
+        )
 
     def _check_pipeline(self) -> None:
         _need(

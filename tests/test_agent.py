@@ -315,3 +315,37 @@ def test_mirror_actor_round_trips_through_a_checkpoint_and_export(tmp_path):
     assert torch.equal(back(TensorDict({"observation": obs}, [3]))["action"], want)
     exported = load_exported_actor(export_actor(back, tmp_path / "a.pt2"))
     torch.testing.assert_close(exported(obs), want)
+
+
+def test_obstacle_free_mirror_is_equivariant_only_without_a_detected_obstacle(tmp_path):
+    """mirror=obstacle_free: equivariant where D_RO reads the detection radius, free elsewhere;
+    it round-trips through a checkpoint and torch.export."""
+    from deepsea_rl.checkpoint import actor_payload, load_actor, save_checkpoint
+    from deepsea_rl.export import export_actor, load_exported_actor
+    from deepsea_rl.td3_parts import mirror_action, mirror_observation
+
+    torch.manual_seed(2)
+    actor = make_actor(hidden=(16, 16), mirror="obstacle_free")
+    net = actor.module
+    obs = torch.rand(64, 12) * 2 - 1
+    clear = obs.clone()
+    clear[:, 1] = 1.0  # no obstacle detected
+    assert torch.equal(net(mirror_observation(clear)), mirror_action(net(clear)))
+    gap = (net(mirror_observation(obs)) - mirror_action(net(obs))).abs().max()
+    assert gap > 1e-3  # with an obstacle in range the actor is not constrained
+    payload = actor_payload(actor, [16, 16], {}, mirror="obstacle_free")
+    save_checkpoint(payload, tmp_path / "a.pt")
+    back = load_actor(tmp_path / "a.pt")
+    both = torch.cat((obs, clear))
+    want = actor(TensorDict({"observation": both}, [128]))["action"]
+    assert torch.equal(back(TensorDict({"observation": both}, [128]))["action"], want)
+    exported = load_exported_actor(export_actor(back, tmp_path / "a.pt2"))
+    torch.testing.assert_close(exported(both), want)
+
+
+def test_make_actor_refuses_an_unknown_mirror_mode():
+    """A mirror value other than false / true / 'obstacle_free' is named in the error."""
+    with pytest.raises(
+        ValueError, match="mirror must be false, true or 'obstacle_free', got 'left'"
+    ):
+        make_actor(hidden=(8, 8), mirror="left")

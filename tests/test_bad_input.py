@@ -455,7 +455,7 @@ API_CASES = [
     Case(
         "load_policy-spec-mirror",
         lambda f: load_policy(str(f.badmirror)),
-        r"badmirror\.pt.*actor_spec\.mirror='yes' is no bool",
+        r"badmirror\.pt.*actor_spec\.mirror='yes' is not true, false or",
     ),
     Case("load_policy-spec-list", lambda f: load_policy(str(f.listspec)), r"listspec\.pt.*\[12"),
     Case("load_policy-format", lambda f: load_policy(str(f.format)), r"'someone_else/3'"),

@@ -39,15 +39,22 @@ OBS, ACT, HID, B = 12, 4, (32, 32), 64
 CONF = Path(__file__).resolve().parent.parent / "conf"
 
 
+def _obs(n: int, g: torch.Generator) -> torch.Tensor:
+    """Random observations; every third row has no obstacle detected (D_RO entry at 1)."""
+    obs = torch.rand(n, OBS, generator=g) * 2 - 1
+    obs[::3, 1] = 1.0
+    return obs
+
+
 def _batch(seed: int, n: int = B, steps_shape: tuple = ()) -> TensorDict:
     g = torch.Generator().manual_seed(seed)
     return TensorDict(
         {
-            "observation": torch.rand(n, OBS, generator=g) * 2 - 1,
+            "observation": _obs(n, g),
             "action": torch.rand(n, ACT, generator=g) * 2 - 1,
             "steps_to_next_obs": torch.randint(1, 6, (n, *steps_shape), generator=g),
             "next": {
-                "observation": torch.rand(n, OBS, generator=g) * 2 - 1,
+                "observation": _obs(n, g),
                 "reward": torch.randn(n, 1, generator=g),
                 "done": torch.rand(n, 1, generator=g) < 0.2,
                 "terminal": torch.rand(n, 1, generator=g) < 0.3,
@@ -137,6 +144,7 @@ def _run_both(a, b, batches, delay: int = 2) -> None:
         {"tie_sides": True, "layer_norm": True},
         {"mirror": True, "layer_norm": True},
         {"mirror": True, "tie_sides": True, "low": -2.0, "high": 0.5},
+        {"mirror": "obstacle_free", "layer_norm": True},
     ],
     ids=[
         "default",
@@ -146,6 +154,7 @@ def _run_both(a, b, batches, delay: int = 2) -> None:
         "tie_sides",
         "mirror",
         "mirror-tie",
+        "mirror-free",
     ],
 )
 def test_fast_update_equals_torchrl_td3loss(kw):

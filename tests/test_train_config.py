@@ -137,7 +137,11 @@ def test_unknown_and_missing_keys_are_named():
             "algo.env_compile_step must be true, false or auto, got 'maybe'",
         ),
         ("algo", {"actor_tie_sides": "yes"}, "algo.actor_tie_sides must be true or false"),
-        ("algo", {"actor_mirror": 1}, "algo.actor_mirror must be true or false, got 1"),
+        (
+            "algo",
+            {"actor_mirror": 1},
+            "algo.actor_mirror must be true, false or obstacle_free, got 1",
+        ),
         ("algo", {"compile": "yes"}, "algo.compile must be true, false or a mapping"),
         ("algo", {"exploration_decay": "x"}, "algo.exploration_decay must be a number, got 'x'"),
         ("train", {"frames": 0}, "train.frames must be null or >= 1, got 0"),
