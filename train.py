@@ -28,7 +28,10 @@ import os
 import sys
 
 # Idle OpenMP threads sleep instead of spinning: on a shared CPU spinning threads can slow every
-# process down many times (must be set before torch loads OpenMP).
+# process down many times (must be set before torch loads OpenMP). One run alone with
+# algo.num_threads=2 wants OMP_WAIT_POLICY=ACTIVE in the environment instead: 1.31x the
+# frames/s of one thread on an idle 2-core machine, ~1.0x with PASSIVE
+# (bench/measured/threads_2026-12-16.txt).
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import hydra  # noqa: E402

@@ -23,7 +23,10 @@ critic_hidden: [128, 128]  # [R]
 critic_layer_norm: true  # [D] LayerNorm after each hidden layer of both critics (not in the paper)
 actor_tie_sides: false  # [R] one actor output per side, copied to both its tracks (1 seed: fewer
 # collisions, tighter paths, slightly lower completion; docs/experiments.md)
-actor_mirror: false  # [R] left-right equivariant actor: pi(mirror(s)) = mirror(pi(s)) exactly
+# [R] left-right equivariant actor, pi(mirror(s)) = mirror(pi(s)): true = everywhere,
+# obstacle_free = only while no obstacle is detected; straight-path deviation 0.12-0.17 m instead
+# of 0.17-0.59 m, but obstacles learnt worse on one seed (docs/experiments.md)
+actor_mirror: false
 # pipeline [R]
 num_envs: 64  # parallel envs of the batched MiningEnv (env.num_envs follows this value)
 steps_per_batch: 8  # batched env steps per collector batch: frames_per_batch = num_envs * this
