@@ -59,9 +59,8 @@ from deepsea_rl.td3_parts import (
     ObstacleFreeMirror,
     ScaledTanh,
     TieSides,
-    mirror_action,
-    mirror_observation,
-    no_obstacle_detected,
+    mirror_mean,
+    mirror_pair,
 )
 
 __all__ = ["FastTD3Update"]
@@ -149,12 +148,11 @@ def _run(plan: Sequence[Op], x: torch.Tensor, detach: bool = False) -> torch.Ten
         elif kind == "tie_sides":  # agent.TieSides: [left, right] -> [l, l, r, r]
             x = x.repeat_interleave(2, dim=-1)
         elif kind == "mirror_in":  # td3_parts.MirrorIn
-            x = torch.stack((x, mirror_observation(x)), dim=0)
+            x = mirror_pair(x)
         elif kind == "mirror_out":  # td3_parts.MirrorOut
-            x = 0.5 * (x[0] + mirror_action(x[1]))
+            x = mirror_mean(x)
         elif kind == "mirror_free":  # td3_parts.ObstacleFreeMirror
-            y = _run(op[1], torch.stack((x, mirror_observation(x)), dim=0), detach)
-            x = torch.where(no_obstacle_detected(x), 0.5 * (y[0] + mirror_action(y[1])), y[0])
+            x = ObstacleFreeMirror.combine(x, _run(op[1], mirror_pair(x), detach))
         else:
             x = torch.tanh(x)
             if op[1] != 1.0 or op[2] != 0.0:

@@ -23,7 +23,9 @@ __all__ = [
     "ScaledTanh",
     "TieSides",
     "mirror_action",
+    "mirror_mean",
     "mirror_observation",
+    "mirror_pair",
     "no_obstacle_detected",
 ]
 
@@ -90,6 +92,16 @@ def mirror_action(action: torch.Tensor) -> torch.Tensor:
     return torch.cat((action[..., 2:4], action[..., 0:2]), dim=-1)
 
 
+def mirror_pair(obs: torch.Tensor) -> torch.Tensor:
+    """``[..., 12] -> [2, ..., 12]``: the observation and its mirror image, stacked first."""
+    return torch.stack((obs, mirror_observation(obs)), dim=0)
+
+
+def mirror_mean(y: torch.Tensor) -> torch.Tensor:
+    """``[2, ..., 4] -> [..., 4]``: the mean of an action and the mirror of the mirrored one."""
+    return 0.5 * (y[0] + mirror_action(y[1]))
+
+
 class MirrorIn(nn.Module):
     """``obs [..., 12] -> [2, ..., 12]``: the observation and its mirror image, stacked first.
 
@@ -100,14 +112,14 @@ class MirrorIn(nn.Module):
     """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.stack((x, mirror_observation(x)), dim=0)
+        return mirror_pair(x)
 
 
 class MirrorOut(nn.Module):
     """``[2, ..., 4] -> [..., 4]``: the mean of the action and the mirror of the mirrored one."""
 
     def forward(self, y: torch.Tensor) -> torch.Tensor:
-        return 0.5 * (y[0] + mirror_action(y[1]))
+        return mirror_mean(y)
 
 
 def no_obstacle_detected(obs: torch.Tensor) -> torch.Tensor:
@@ -130,9 +142,12 @@ class ObstacleFreeMirror(nn.Module):
         self.net = net
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.net(torch.stack((x, mirror_observation(x)), dim=0))
-        sym = 0.5 * (y[0] + mirror_action(y[1]))
-        return torch.where(no_obstacle_detected(x), sym, y[0])
+        return self.combine(x, self.net(mirror_pair(x)))
+
+    @staticmethod
+    def combine(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """The action from the observation ``x`` and the net's outputs ``y`` on its mirror pair."""
+        return torch.where(no_obstacle_detected(x), mirror_mean(y), y[0])
 
 
 class FirstCriticTD3Loss(TD3Loss):
