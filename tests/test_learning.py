@@ -3,7 +3,8 @@
 Short target (30 m), 150-step episodes, small networks and faster optimiser settings than
 Table 4 keep it to about 2 minutes on a 2-core CPU. The deterministic actor is evaluated on 64
 fresh layouts (fixed seed); with learning broken (e.g. ``algo.actor_lr=0 algo.critic_lr=0``) it
-stays at the untrained policy's ~3 % success.
+stays at the untrained policy's ~3 % success. A second training seed runs only when the first
+falls short (``SEEDS``).
 """
 
 from __future__ import annotations
@@ -63,17 +64,34 @@ def evaluate(actor, cfg, num_envs: int = 64, seed: int = 12345) -> tuple[float, 
     return result["goal"].float().mean().item(), result["return"].mean().item()
 
 
+#: Training seeds tried in turn; the second runs only when the first falls short. One short run
+#: is a single draw: the same seed-24 recipe reached >= 60 % on a Xeon machine and 33 % on an AMD
+#: EPYC one (seeds 1, 2, 3 there: 84 %, 81 %, 81 %), so one unlucky draw must not fail CI,
+#: while broken learning (~3 % success) fails every seed.
+SEEDS = (24, 1)
+
+
 @pytest.mark.slow
 def test_short_training_reaches_the_target(tmp_path):
-    """~2 min of training on `env=free` beats the untrained actor: >= 60 % success, +100 return."""
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose("config", overrides=OVERRIDES)
-    summary = train(cfg, run_dir=tmp_path)
-    assert summary["frames"] >= 100000
+    """~2 min of training on `env=free` beats the untrained actor: >= 60 % success and +100
+    return, for the first training seed or, failing that, the second."""
     torch.manual_seed(0)
     untrained = make_actor(hidden=(64, 64)).eval()
-    success0, return0 = evaluate(untrained, cfg)
-    success, ret = evaluate(load_actor(tmp_path / "checkpoints" / "final.pt"), cfg)
-    assert success0 <= 0.1
-    assert success >= 0.6, f"success {success:.2f} (untrained {success0:.2f})"
-    assert ret >= return0 + 100, f"mean return {ret:.1f} vs untrained {return0:.1f}"
+    results = []
+    for seed in SEEDS:
+        with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+            cfg = compose("config", overrides=[*OVERRIDES, f"seed={seed}"])
+        if not results:
+            success0, return0 = evaluate(untrained, cfg)
+            assert success0 <= 0.1
+        run_dir = tmp_path / f"seed_{seed}"
+        summary = train(cfg, run_dir=run_dir)
+        assert summary["frames"] >= 100000
+        success, ret = evaluate(load_actor(run_dir / "checkpoints" / "final.pt"), cfg)
+        results.append(f"seed {seed}: success {success:.2f}, mean return {ret:.1f}")
+        if success >= 0.6 and ret >= return0 + 100:
+            return
+    pytest.fail(
+        f"no training seed learned ({'; '.join(results)}); "
+        f"untrained: success {success0:.2f}, mean return {return0:.1f}"
+    )

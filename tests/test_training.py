@@ -85,6 +85,7 @@ def test_checkpoints_hold_the_run_facts(base_run):
         "gamma": 0.99,
         "timeout_is_terminal": True,
         "tie_sides": False,
+        "mirror": False,
     }
     for name in ("final.pt", *(p.name for p in (run_dir / "checkpoints").glob("actor_*.pt"))):
         assert load_checkpoint(run_dir / "checkpoints" / name)["run"] == facts, name
