@@ -42,6 +42,7 @@ from deepsea_rl.td3_parts import (
     ScaledTanh,
     TieSides,
 )
+from deepsea_rl.train_config import MIRROR_MODES, is_mirror_mode
 
 #: Old name of :class:`~deepsea_rl.td3_parts.ScaledTanh` (full-pickle actors refer to it).
 _ScaledTanh = ScaledTanh
@@ -70,8 +71,6 @@ __all__ = [
     "update_step",
 ]
 
-#: ``make_actor(mirror=...)`` / ``algo.actor_mirror`` choices: off, everywhere, obstacle-free only.
-MIRROR_MODES = (False, True, "obstacle_free")
 #: ``make_update_fn(impl=...)`` / ``algo.update_impl`` choices.
 UPDATE_IMPLS = ("torchrl", "fast")
 OBS_DIM = 12
@@ -113,7 +112,7 @@ def make_actor(
     """
     if tie_sides and action_dim != 4:
         raise ValueError(f"tie_sides needs the 4-track action (L1 L2 R1 R2), got {action_dim}")
-    if not any(mirror is m or (isinstance(m, str) and mirror == m) for m in MIRROR_MODES):
+    if not is_mirror_mode(mirror):
         raise ValueError(f"mirror must be false, true or 'obstacle_free', got {mirror!r}")
     if mirror and (obs_dim, action_dim) != (OBS_DIM, ACTION_DIM):
         raise ValueError(

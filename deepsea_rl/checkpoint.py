@@ -61,6 +61,7 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from deepsea_rl.agent import make_actor
+from deepsea_rl.train_config import is_mirror_mode
 
 __all__ = [
     "FORMAT",
@@ -264,7 +265,7 @@ def run_facts(config: Mapping[str, Any]) -> dict[str, Any]:
 
 def _mirror_fact(value: Any) -> bool | str:
     """``algo.actor_mirror`` as a run fact: ``True``, ``"obstacle_free"`` or ``False``."""
-    return value if value is True or value == "obstacle_free" else False
+    return value if is_mirror_mode(value) else False
 
 
 def read_run_facts(data: Mapping[str, Any]) -> dict[str, Any]:
@@ -350,7 +351,7 @@ def load_actor(
     if not isinstance(tie, bool):
         raise CheckpointError(f"checkpoint {str(path)!r} actor_spec.tie_sides={tie!r} is no bool")
     mirror = spec.get("mirror", False)
-    if not (isinstance(mirror, bool) or mirror == "obstacle_free"):
+    if not is_mirror_mode(mirror):
         raise CheckpointError(
             f"checkpoint {str(path)!r} actor_spec.mirror={mirror!r} is not true, false or "
             "'obstacle_free'"

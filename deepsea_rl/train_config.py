@@ -38,6 +38,13 @@ PRECISIONS = ("highest", "high", "medium")
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 #: ``algo.env_compile_step`` choices (``MiningEnv(compile_step=...)``).
 ENV_COMPILE_STEPS = (True, False, "auto")
+#: ``algo.actor_mirror`` / ``make_actor(mirror=...)`` choices: off, everywhere, obstacle-free only.
+MIRROR_MODES = (False, True, "obstacle_free")
+
+
+def is_mirror_mode(value: Any) -> bool:
+    """Whether ``value`` is one of :data:`MIRROR_MODES` (a bool or ``"obstacle_free"``)."""
+    return isinstance(value, bool) or value == "obstacle_free"
 
 _T = TypeVar("_T")
 
@@ -191,7 +198,7 @@ class AlgoConfig:
             _need(isinstance(v, bool), f"algo.{key} must be true or false, got {v!r}")
         m = self.actor_mirror
         _need(
-            isinstance(m, bool) or m == "obstacle_free",
+            is_mirror_mode(m),
             f"algo.actor_mirror must be true, false or obstacle_free, got {m!r}",
         )
 

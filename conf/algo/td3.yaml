@@ -23,9 +23,10 @@ critic_hidden: [128, 128]  # [R]
 critic_layer_norm: true  # [D] LayerNorm after each hidden layer of both critics (not in the paper)
 actor_tie_sides: false  # [R] one actor output per side, copied to both its tracks (1 seed: fewer
 # collisions, tighter paths, slightly lower completion; docs/experiments.md)
-# [R] left-right equivariant actor, pi(mirror(s)) = mirror(pi(s)): true = everywhere,
-# obstacle_free = only while no obstacle is detected; straight-path deviation 0.12-0.17 m instead
-# of 0.17-0.59 m, but obstacles learnt worse on one seed (docs/experiments.md)
+# [R] left-right equivariant actor, pi(mirror(s)) = mirror(pi(s)): true = everywhere (straight-path
+# deviation 0.12-0.16 m against 0.17-0.59 m, but stalls at obstacles on 2 of 3 seeds),
+# obstacle_free = only while no obstacle is detected (mixed: 1 of 3 seeds poor at obstacles);
+# 3 seeds each, docs/experiments.md
 actor_mirror: false
 # pipeline [R]
 num_envs: 64  # parallel envs of the batched MiningEnv (env.num_envs follows this value)
