@@ -34,6 +34,7 @@ from torchrl.data.replay_buffers.samplers import RandomSampler
 from torchrl.envs.transforms import MultiStepTransform
 
 from deepsea_rl.keys import DONE, STEPS_TO_NEXT_OBS, TERMINAL
+from deepsea_rl.td3_parts import mirror_action, mirror_observation
 
 __all__ = [
     "TRAIN_KEYS",
@@ -41,6 +42,7 @@ __all__ = [
     "compute_td_target",
     "make_nstep_transform",
     "make_replay_buffer",
+    "mirror_some",
     "nstep_targets_reference",
     "sample_fields",
     "sampler_generator",
@@ -204,6 +206,34 @@ def sample_fields(
         for key in keys:
             out.set(key, torch.index_select(data.get(key), 0, index))
     return out
+
+
+def mirror_some(
+    batch: TensorDictBase, prob: float, generator: torch.Generator | None = None
+) -> TensorDictBase:
+    """Replace each transition of ``batch`` ``[N]`` by its left-right mirror image with
+    probability ``prob`` (data augmentation, ``algo.mirror_augment``); in place, returned.
+
+    The mirror image of a transition is as real as the transition: the physics, the sensors
+    and Eqs. 11-15 are left-right symmetric (``tests/test_dynamics.py``, ``tests/test_env.py``),
+    so ``(mirror(s), mirror(a), r, mirror(s'))`` with the same reward, ``k`` and flags is a
+    transition of the mirrored world. ``observation`` and ``("next", "observation")`` go through
+    :func:`~deepsea_rl.td3_parts.mirror_observation`, ``action`` through
+    :func:`~deepsea_rl.td3_parts.mirror_action`. The mask is drawn from ``generator`` (the replay
+    sampler's, so a resume replays it), nothing is drawn when ``prob`` is 0.
+    """
+    if prob <= 0.0:
+        return batch
+    n = batch.shape[0]
+    pick = torch.rand(n, 1, generator=generator, device=batch.device) < prob
+    for key, fn in (
+        ("observation", mirror_observation),
+        (("next", "observation"), mirror_observation),
+        ("action", mirror_action),
+    ):
+        x = batch.get(key)
+        batch.set(key, torch.where(pick, fn(x), x))
+    return batch
 
 
 def compute_td_target(loss_module: torch.nn.Module, batch: TensorDictBase) -> torch.Tensor:

@@ -19,6 +19,7 @@ from deepsea_rl.replay import (
     compute_td_target,
     make_nstep_transform,
     make_replay_buffer,
+    mirror_some,
     nstep_targets_reference,
 )
 
@@ -267,3 +268,52 @@ def test_sampling_is_seeded():
         rb.extend(batch)
         samples.append(rb.sample()["index"])
     assert torch.equal(samples[0], samples[1])
+
+
+def _transitions(n: int) -> TensorDict:
+    """``n`` distinct transitions with the keys the update reads (values arbitrary)."""
+    g = torch.Generator().manual_seed(5)
+    return TensorDict(
+        {
+            "observation": torch.rand(n, 12, generator=g),
+            "action": torch.rand(n, 4, generator=g),
+            "steps_to_next_obs": torch.full((n, 1), 3),
+            "next": {
+                "observation": torch.rand(n, 12, generator=g),
+                "reward": torch.rand(n, 1, generator=g),
+                "terminal": torch.rand(n, 1, generator=g) < 0.5,
+            },
+        },
+        batch_size=[n],
+    )
+
+
+def test_mirror_some_mirrors_states_and_actions_and_keeps_the_rest():
+    """prob=1 mirrors s, a and s' of every row; reward, k and flags stay; prob=0 is the identity."""
+    from deepsea_rl.td3_parts import mirror_action, mirror_observation
+
+    td = _transitions(6)
+    same = mirror_some(td.clone(), 0.0)
+    assert (same == td).all()
+    out = mirror_some(td.clone(), 1.0)
+    assert torch.equal(out["observation"], mirror_observation(td["observation"]))
+    assert torch.equal(out["next", "observation"], mirror_observation(td["next", "observation"]))
+    assert torch.equal(out["action"], mirror_action(td["action"]))
+    for key in (("next", "reward"), ("next", "terminal"), "steps_to_next_obs"):
+        assert torch.equal(out[key], td[key])
+
+
+def test_mirror_some_picks_whole_rows_with_the_given_probability_and_seed():
+    """Each row is either untouched or fully mirrored; ~prob of them mirrored; seeded."""
+    from deepsea_rl.td3_parts import mirror_action
+
+    td = _transitions(4000)
+    outs = [mirror_some(td.clone(), 0.3, torch.Generator().manual_seed(1)) for _ in range(2)]
+    assert (outs[0] == outs[1]).all()
+    moved = (outs[0]["action"] != td["action"]).any(-1)
+    assert torch.equal(outs[0]["action"][moved], mirror_action(td["action"][moved]))
+    assert torch.equal(
+        (outs[0]["observation"] != td["observation"]).any(-1), moved
+    )  # the same rows for s, s' and a
+    assert torch.equal((outs[0]["next", "observation"] != td["next", "observation"]).any(-1), moved)
+    assert 0.27 < moved.float().mean().item() < 0.33

@@ -28,6 +28,9 @@ actor_tie_sides: false  # [R] one actor output per side, copied to both its trac
 # obstacle_free = only while no obstacle is detected (mixed: 1 of 3 seeds poor at obstacles);
 # 3 seeds each, docs/experiments.md
 actor_mirror: false
+# [R] probability that a sampled transition is replaced by its left-right mirror image (data
+# augmentation: the physics, sensors and reward are mirror-symmetric; the actor stays free)
+mirror_augment: 0.0
 # pipeline [R]
 num_envs: 64  # parallel envs of the batched MiningEnv (env.num_envs follows this value)
 steps_per_batch: 8  # batched env steps per collector batch: frames_per_batch = num_envs * this
