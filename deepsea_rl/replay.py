@@ -34,7 +34,12 @@ from torchrl.data.replay_buffers.samplers import RandomSampler
 from torchrl.envs.transforms import MultiStepTransform
 
 from deepsea_rl.keys import DONE, STEPS_TO_NEXT_OBS, TERMINAL
-from deepsea_rl.td3_parts import mirror_action, mirror_observation
+from deepsea_rl.td3_parts import (
+    mirror_action,
+    mirror_observation,
+    swap_tracks_action,
+    swap_tracks_observation,
+)
 
 __all__ = [
     "TRAIN_KEYS",
@@ -42,7 +47,7 @@ __all__ = [
     "compute_td_target",
     "make_nstep_transform",
     "make_replay_buffer",
-    "mirror_some",
+    "augment_by_symmetry",
     "nstep_targets_reference",
     "sample_fields",
     "sampler_generator",
@@ -208,31 +213,41 @@ def sample_fields(
     return out
 
 
-def mirror_some(
-    batch: TensorDictBase, prob: float, generator: torch.Generator | None = None
+def augment_by_symmetry(
+    batch: TensorDictBase,
+    mirror: float = 0.0,
+    swap: float = 0.0,
+    generator: torch.Generator | None = None,
 ) -> TensorDictBase:
-    """Replace each transition of ``batch`` ``[N]`` by its left-right mirror image with
-    probability ``prob`` (data augmentation, ``algo.mirror_augment``); in place, returned.
+    """Replace sampled transitions by their images under the task's symmetries (data
+    augmentation, ``algo.mirror_augment`` / ``algo.track_swap_augment``); in place, returned.
 
-    The mirror image of a transition is as real as the transition: the physics, the sensors
-    and Eqs. 11-15 are left-right symmetric (``tests/test_dynamics.py``, ``tests/test_env.py``),
-    so ``(mirror(s), mirror(a), r, mirror(s'))`` with the same reward, ``k`` and flags is a
-    transition of the mirrored world. ``observation`` and ``("next", "observation")`` go through
-    :func:`~deepsea_rl.td3_parts.mirror_observation`, ``action`` through
-    :func:`~deepsea_rl.td3_parts.mirror_action`. The mask is drawn from ``generator`` (the replay
-    sampler's, so a resume replays it), nothing is drawn when ``prob`` is 0.
+    Each row of ``batch`` ``[N]`` is mirrored left-right with probability ``mirror`` and,
+    independently, gets its front and rear tracks swapped with probability ``swap``. The image of
+    a transition is as real as the transition: the physics, the sensors and Eqs. 11-15 are
+    invariant under both maps (``tests/test_dynamics.py``, ``tests/test_env.py``), so
+    ``(g(s), g(a), r, g(s'))`` with the same reward, ``k`` and flags is a transition of the
+    transformed world. ``observation`` and ``("next", "observation")`` go through
+    :func:`~deepsea_rl.td3_parts.mirror_observation` /
+    :func:`~deepsea_rl.td3_parts.swap_tracks_observation`, ``action`` through the matching action
+    map. The masks are drawn from ``generator`` (the replay sampler's, so a resume replays them);
+    a probability of 0 draws nothing.
     """
-    if prob <= 0.0:
-        return batch
     n = batch.shape[0]
-    pick = torch.rand(n, 1, generator=generator, device=batch.device) < prob
-    for key, fn in (
-        ("observation", mirror_observation),
-        (("next", "observation"), mirror_observation),
-        ("action", mirror_action),
+    for prob, obs_map, act_map in (
+        (mirror, mirror_observation, mirror_action),
+        (swap, swap_tracks_observation, swap_tracks_action),
     ):
-        x = batch.get(key)
-        batch.set(key, torch.where(pick, fn(x), x))
+        if prob <= 0.0:
+            continue
+        pick = torch.rand(n, 1, generator=generator, device=batch.device) < prob
+        for key, fn in (
+            ("observation", obs_map),
+            (("next", "observation"), obs_map),
+            ("action", act_map),
+        ):
+            x = batch.get(key)
+            batch.set(key, torch.where(pick, fn(x), x))
     return batch
 
 

@@ -27,6 +27,8 @@ __all__ = [
     "mirror_observation",
     "mirror_pair",
     "no_obstacle_detected",
+    "swap_tracks_action",
+    "swap_tracks_observation",
 ]
 
 
@@ -90,6 +92,22 @@ def mirror_observation(obs: torch.Tensor) -> torch.Tensor:
 def mirror_action(action: torch.Tensor) -> torch.Tensor:
     """``(L1, L2, R1, R2) -> (R1, R2, L1, L2)``: the track commands of the mirrored robot."""
     return torch.cat((action[..., 2:4], action[..., 0:2]), dim=-1)
+
+
+def swap_tracks_observation(obs: torch.Tensor) -> torch.Tensor:
+    """The observation with the front and rear track of each side swapped (last dim of 12).
+
+    Only the slips ``(L1, L2, R1, R2) -> (L2, L1, R2, R1)`` move: the side speeds, the
+    accelerations and the geometry see side sums only. The physics treats the two tracks of a
+    side alike (same load and contact, ``tests/test_dynamics.py``), so this is an exact symmetry
+    of the task, as the left-right mirror is.
+    """
+    return torch.cat((obs[..., :8], obs[..., [9, 8, 11, 10]]), dim=-1)
+
+
+def swap_tracks_action(action: torch.Tensor) -> torch.Tensor:
+    """``(L1, L2, R1, R2) -> (L2, L1, R2, R1)``: the commands of the front/rear-swapped robot."""
+    return action[..., [1, 0, 3, 2]]
 
 
 def mirror_pair(obs: torch.Tensor) -> torch.Tensor:

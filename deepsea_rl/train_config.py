@@ -126,6 +126,7 @@ class AlgoConfig:
     actor_tie_sides: bool = False
     actor_mirror: bool | str = False
     mirror_augment: float = 0.0
+    track_swap_augment: float = 0.0
     sample_chunk: int = 64
     num_threads: int | None = None
     fused_adam: bool = False
@@ -202,11 +203,12 @@ class AlgoConfig:
             is_mirror_mode(m),
             f"algo.actor_mirror must be true, false or obstacle_free, got {m!r}",
         )
-        p = self.mirror_augment
-        _need(
-            _is_num(p) and 0 <= p <= 1,
-            f"algo.mirror_augment must be a probability in [0, 1], got {p!r}",
-        )
+        for key in ("mirror_augment", "track_swap_augment"):
+            p = getattr(self, key)
+            _need(
+                _is_num(p) and 0 <= p <= 1,
+                f"algo.{key} must be a probability in [0, 1], got {p!r}",
+            )
 
     def _check_pipeline(self) -> None:
         _need(

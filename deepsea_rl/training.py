@@ -65,7 +65,12 @@ from deepsea_rl.evaluation.metrics import OUTCOMES as OUTCOME_NAMES
 from deepsea_rl.evaluation.metrics import classify_outcome
 from deepsea_rl.keys import DONE, TERMINAL
 from deepsea_rl.logging_utils import PhaseTimer, close_logger, make_logger
-from deepsea_rl.replay import make_replay_buffer, mirror_some, sample_fields, sampler_generator
+from deepsea_rl.replay import (
+    augment_by_symmetry,
+    make_replay_buffer,
+    sample_fields,
+    sampler_generator,
+)
 from deepsea_rl.train_config import AlgoConfig, TrainConfig
 
 __all__ = [
@@ -708,8 +713,11 @@ class _Trainer:
             k = min(chunk, n_updates)
             with self.timer("buffer"):
                 big = sample_fields(c.replay_buffer, k * bs)
-                big = mirror_some(
-                    big, self.algo.mirror_augment, sampler_generator(c.replay_buffer)
+                big = augment_by_symmetry(
+                    big,
+                    self.algo.mirror_augment,
+                    self.algo.track_swap_augment,
+                    sampler_generator(c.replay_buffer),
                 ).reshape(k, bs)
                 # FastTD3Update: unpack the chunk once, index plain tensors per update.
                 tensors = unpack(big) if unpack is not None else None

@@ -276,3 +276,29 @@ def test_physics_is_left_right_mirror_symmetric():
     for a, b in zip(_mirror_state(out), mirrored, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
     assert out.yaw_rate.abs().max() > 1e-3  # the commands do turn the robot
+
+
+def test_physics_is_symmetric_under_swapping_front_and_rear_tracks():
+    """Swapping L1<->L2 and R1<->R2 (commands, gains, wheel speeds, slips) steps to the swapped
+    state: the premise of algo.track_swap_augment."""
+    gen = torch.Generator().manual_seed(7)
+    c = PhysicsConstants.from_params(DynamicsParams())
+    s = initial_state(6, x=1.0, y=torch.rand(6, generator=gen), heading=0.3)
+    cmd = torch.rand(6, 4, generator=gen) * W_MAX
+    xi = 0.9 + 0.2 * torch.rand(6, c.substeps, 4, generator=gen)
+    res = torch.rand(6, generator=gen) * 2000.0
+    for _ in range(5):
+        s = control_step(s, cmd, xi, res, c)
+    swap = [1, 0, 3, 2]
+
+    def swapped(st):
+        return type(st)(
+            st.x, st.y, st.heading, st.speed, st.yaw_rate, st.wheel_speed[:, swap], st.slip[:, swap]
+        )
+
+    cmd = torch.rand(6, 4, generator=gen) * W_MAX
+    out = control_step(s, cmd, xi, res, c)
+    other = control_step(swapped(s), cmd[:, swap], xi[..., swap], res, c)
+    for a, b in zip(swapped(out), other, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    assert (s.slip[:, 0] - s.slip[:, 1]).abs().max() > 1e-4  # the two tracks do differ

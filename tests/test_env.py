@@ -398,3 +398,36 @@ def test_observation_of_the_mirrored_world_is_the_mirrored_observation():
         )  # fmt: skip
         torch.testing.assert_close(obs_m, mirror_observation(obs), rtol=0, atol=1e-6)
         assert (obs[:, 1] < 1).all() if mask[0, 0] else (obs[:, 1] == 1).all()
+
+
+def test_observation_with_front_and_rear_tracks_swapped_is_the_swapped_observation():
+    """observe() with wheel speeds and slips swapped L1<->L2, R1<->R2 (noise off) =
+    swap_tracks_observation(observe()) (the premise of algo.track_swap_augment)."""
+    from deepsea_rl.dynamics import RobotState
+    from deepsea_rl.env import observe
+    from deepsea_rl.td3_parts import swap_tracks_observation
+
+    gen = torch.Generator().manual_seed(4)
+    env = fixed_env(layout([[60.0, 0.0]], [[20.0, 10.0, 5.0]]))
+    n, swap = 8, [1, 0, 3, 2]
+    robot = RobotState(
+        torch.rand(n, generator=gen) * 10,
+        torch.rand(n, generator=gen) * 10 - 5,
+        torch.rand(n, generator=gen) * 2 - 1,
+        torch.rand(n, generator=gen) * 0.8,
+        torch.rand(n, generator=gen) * 0.2 - 0.1,
+        torch.rand(n, 4, generator=gen),
+        torch.rand(n, 4, generator=gen) * 0.3,
+    )
+    swapped = RobotState(
+        robot.x, robot.y, robot.heading, robot.speed, robot.yaw_rate,
+        robot.wheel_speed[:, swap], robot.slip[:, swap],
+    )  # fmt: skip
+    acc_x, acc_w = torch.rand(n, generator=gen), torch.rand(n, generator=gen) - 0.5
+    target = torch.tensor([[60.0, 7.0]]).expand(n, 2)
+    obstacles = torch.tensor([[[20.0, 4.0, 5.0]]]).expand(n, 1, 3)
+    mask = torch.ones(n, 1, dtype=torch.bool)
+    obs = observe(robot, acc_x, acc_w, target, obstacles, mask, None, env._constants)
+    obs_s = observe(swapped, acc_x, acc_w, target, obstacles, mask, None, env._constants)
+    assert torch.equal(obs_s, swap_tracks_observation(obs))
+    assert not torch.equal(obs_s, obs)

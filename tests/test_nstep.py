@@ -16,10 +16,10 @@ from torchrl.envs.transforms import MultiStepTransform
 
 from deepsea_rl.agent import make_actor, make_critics, make_target_updater, make_td3_loss
 from deepsea_rl.replay import (
+    augment_by_symmetry,
     compute_td_target,
     make_nstep_transform,
     make_replay_buffer,
-    mirror_some,
     nstep_targets_reference,
 )
 
@@ -288,14 +288,14 @@ def _transitions(n: int) -> TensorDict:
     )
 
 
-def test_mirror_some_mirrors_states_and_actions_and_keeps_the_rest():
+def test_augment_mirrors_states_and_actions_and_keeps_the_rest():
     """prob=1 mirrors s, a and s' of every row; reward, k and flags stay; prob=0 is the identity."""
     from deepsea_rl.td3_parts import mirror_action, mirror_observation
 
     td = _transitions(6)
-    same = mirror_some(td.clone(), 0.0)
+    same = augment_by_symmetry(td.clone())
     assert (same == td).all()
-    out = mirror_some(td.clone(), 1.0)
+    out = augment_by_symmetry(td.clone(), mirror=1.0)
     assert torch.equal(out["observation"], mirror_observation(td["observation"]))
     assert torch.equal(out["next", "observation"], mirror_observation(td["next", "observation"]))
     assert torch.equal(out["action"], mirror_action(td["action"]))
@@ -303,12 +303,15 @@ def test_mirror_some_mirrors_states_and_actions_and_keeps_the_rest():
         assert torch.equal(out[key], td[key])
 
 
-def test_mirror_some_picks_whole_rows_with_the_given_probability_and_seed():
+def test_augment_picks_whole_rows_with_the_given_probability_and_seed():
     """Each row is either untouched or fully mirrored; ~prob of them mirrored; seeded."""
     from deepsea_rl.td3_parts import mirror_action
 
     td = _transitions(4000)
-    outs = [mirror_some(td.clone(), 0.3, torch.Generator().manual_seed(1)) for _ in range(2)]
+    outs = [
+        augment_by_symmetry(td.clone(), 0.3, 0.0, torch.Generator().manual_seed(1))
+        for _ in range(2)
+    ]
     assert (outs[0] == outs[1]).all()
     moved = (outs[0]["action"] != td["action"]).any(-1)
     assert torch.equal(outs[0]["action"][moved], mirror_action(td["action"][moved]))
@@ -317,3 +320,19 @@ def test_mirror_some_picks_whole_rows_with_the_given_probability_and_seed():
     )  # the same rows for s, s' and a
     assert torch.equal((outs[0]["next", "observation"] != td["next", "observation"]).any(-1), moved)
     assert 0.27 < moved.float().mean().item() < 0.33
+
+
+def test_augment_swaps_front_and_rear_tracks_and_composes_with_the_mirror():
+    """swap=1: slips and commands L1<->L2, R1<->R2, the rest kept; both maps at once = composed."""
+    td = _transitions(5)
+    out = augment_by_symmetry(td.clone(), swap=1.0)
+    obs, act = td["observation"], td["action"]
+    assert torch.equal(out["observation"][:, :8], obs[:, :8])
+    assert torch.equal(out["observation"][:, 8:], obs[:, [9, 8, 11, 10]])
+    assert torch.equal(
+        out["next", "observation"][:, 8:], td["next", "observation"][:, [9, 8, 11, 10]]
+    )
+    assert torch.equal(out["action"], act[:, [1, 0, 3, 2]])
+    both = augment_by_symmetry(td.clone(), mirror=1.0, swap=1.0)
+    assert torch.equal(both["action"], act[:, [3, 2, 1, 0]])
+    assert torch.equal(both["observation"][:, 8:], obs[:, [11, 10, 9, 8]])

@@ -31,6 +31,8 @@ actor_mirror: false
 # [R] probability that a sampled transition is replaced by its left-right mirror image (data
 # augmentation: the physics, sensors and reward are mirror-symmetric; the actor stays free)
 mirror_augment: 0.0
+# [R] the same with the front and rear track of each side swapped (also an exact symmetry)
+track_swap_augment: 0.0
 # pipeline [R]
 num_envs: 64  # parallel envs of the batched MiningEnv (env.num_envs follows this value)
 steps_per_batch: 8  # batched env steps per collector batch: frames_per_batch = num_envs * this
