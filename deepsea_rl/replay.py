@@ -37,11 +37,13 @@ from deepsea_rl.keys import DONE, STEPS_TO_NEXT_OBS, TERMINAL
 from deepsea_rl.td3_parts import (
     mirror_action,
     mirror_observation,
+    no_obstacle_detected,
     swap_tracks_action,
     swap_tracks_observation,
 )
 
 __all__ = [
+    "MIRROR_SCOPES",
     "TRAIN_KEYS",
     "DMSUTransform",
     "compute_td_target",
@@ -57,6 +59,8 @@ __all__ = [
 DONE_KEY = DONE
 #: Key the value target treats as terminal (ARCHITECTURE.md); alias of ``keys.TERMINAL``.
 TERMINAL_KEY = TERMINAL
+#: ``algo.mirror_augment_scope`` choices: mirror any sampled row, or only obstacle-free ones.
+MIRROR_SCOPES = ("all", "obstacle_free")
 #: What the TD3 update reads of a sampled transition (see :func:`sample_fields`).
 TRAIN_KEYS: tuple[NestedKey, ...] = (
     "observation",
@@ -218,6 +222,7 @@ def augment_by_symmetry(
     mirror: float = 0.0,
     swap: float = 0.0,
     generator: torch.Generator | None = None,
+    mirror_scope: str = "all",
 ) -> TensorDictBase:
     """Replace sampled transitions by their images under the task's symmetries (data
     augmentation, ``algo.mirror_augment`` / ``algo.track_swap_augment``); in place, returned.
@@ -232,7 +237,15 @@ def augment_by_symmetry(
     :func:`~deepsea_rl.td3_parts.swap_tracks_observation`, ``action`` through the matching action
     map. The masks are drawn from ``generator`` (the replay sampler's, so a resume replays them);
     a probability of 0 draws nothing.
+
+    ``mirror_scope="obstacle_free"`` mirrors only rows whose ``observation`` detects no obstacle
+    (``algo.mirror_augment_scope``). With an obstacle dead ahead a mirror-symmetric critic has
+    equal values for passing left and right, so its gradient along the steering direction
+    vanishes at "straight on": the deterministic actor can stall there (measured in
+    docs/experiments.md).
     """
+    if mirror_scope not in MIRROR_SCOPES:
+        raise ValueError(f"mirror_scope must be one of {MIRROR_SCOPES}, got {mirror_scope!r}")
     n = batch.shape[0]
     for prob, obs_map, act_map in (
         (mirror, mirror_observation, mirror_action),
@@ -241,6 +254,8 @@ def augment_by_symmetry(
         if prob <= 0.0:
             continue
         pick = torch.rand(n, 1, generator=generator, device=batch.device) < prob
+        if obs_map is mirror_observation and mirror_scope == "obstacle_free":
+            pick = pick & no_obstacle_detected(batch.get("observation"))
         for key, fn in (
             ("observation", obs_map),
             (("next", "observation"), obs_map),

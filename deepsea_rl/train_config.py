@@ -46,6 +46,7 @@ def is_mirror_mode(value: Any) -> bool:
     """Whether ``value`` is one of :data:`MIRROR_MODES` (a bool or ``"obstacle_free"``)."""
     return isinstance(value, bool) or value == "obstacle_free"
 
+
 _T = TypeVar("_T")
 
 
@@ -127,6 +128,7 @@ class AlgoConfig:
     actor_mirror: bool | str = False
     mirror_augment: float = 0.0
     track_swap_augment: float = 0.0
+    mirror_augment_scope: str = "all"
     sample_chunk: int = 64
     num_threads: int | None = None
     fused_adam: bool = False
@@ -209,6 +211,11 @@ class AlgoConfig:
                 _is_num(p) and 0 <= p <= 1,
                 f"algo.{key} must be a probability in [0, 1], got {p!r}",
             )
+        _need(
+            self.mirror_augment_scope in ("all", "obstacle_free"),
+            "algo.mirror_augment_scope must be all or obstacle_free, got "
+            f"{self.mirror_augment_scope!r}",
+        )
 
     def _check_pipeline(self) -> None:
         _need(

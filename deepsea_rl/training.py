@@ -718,6 +718,7 @@ class _Trainer:
                     self.algo.mirror_augment,
                     self.algo.track_swap_augment,
                     sampler_generator(c.replay_buffer),
+                    self.algo.mirror_augment_scope,
                 ).reshape(k, bs)
                 # FastTD3Update: unpack the chunk once, index plain tensors per update.
                 tensors = unpack(big) if unpack is not None else None

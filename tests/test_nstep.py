@@ -336,3 +336,21 @@ def test_augment_swaps_front_and_rear_tracks_and_composes_with_the_mirror():
     both = augment_by_symmetry(td.clone(), mirror=1.0, swap=1.0)
     assert torch.equal(both["action"], act[:, [3, 2, 1, 0]])
     assert torch.equal(both["observation"][:, 8:], obs[:, [11, 10, 9, 8]])
+
+
+def test_augment_with_obstacle_free_scope_mirrors_only_rows_without_a_detected_obstacle():
+    """mirror_scope=obstacle_free: rows whose D_RO reads the detection radius are mirrored, the
+    others kept; the track swap ignores the scope; an unknown scope is refused."""
+    from deepsea_rl.td3_parts import mirror_action
+
+    td = _transitions(6)
+    td["observation"][:, 1] = torch.tensor([1.0, 0.2, 1.0, 0.9, 1.0, -0.5])
+    out = augment_by_symmetry(td.clone(), mirror=1.0, mirror_scope="obstacle_free")
+    free = torch.tensor([True, False, True, False, True, False])
+    assert torch.equal(out["action"][free], mirror_action(td["action"][free]))
+    assert torch.equal(out["action"][~free], td["action"][~free])
+    assert torch.equal(out["observation"][~free], td["observation"][~free])
+    swapped = augment_by_symmetry(td.clone(), swap=1.0, mirror_scope="obstacle_free")
+    assert torch.equal(swapped["action"], td["action"][:, [1, 0, 3, 2]])
+    with pytest.raises(ValueError, match="mirror_scope must be one of .* got 'left'"):
+        augment_by_symmetry(td.clone(), mirror=1.0, mirror_scope="left")

@@ -152,6 +152,11 @@ def test_unknown_and_missing_keys_are_named():
             {"track_swap_augment": -0.1},
             "algo.track_swap_augment must be a probability in [0, 1], got -0.1",
         ),
+        (
+            "algo",
+            {"mirror_augment_scope": "left"},
+            "algo.mirror_augment_scope must be all or obstacle_free, got 'left'",
+        ),
         ("algo", {"compile": "yes"}, "algo.compile must be true, false or a mapping"),
         ("algo", {"exploration_decay": "x"}, "algo.exploration_decay must be a number, got 'x'"),
         ("train", {"frames": 0}, "train.frames must be null or >= 1, got 0"),

@@ -31,6 +31,9 @@ actor_mirror: false
 # [R] probability that a sampled transition is replaced by its left-right mirror image (data
 # augmentation: the physics, sensors and reward are mirror-symmetric; the actor stays free)
 mirror_augment: 0.0
+# [R] which sampled rows may be mirrored: all, or obstacle_free (only where no obstacle is detected:
+# a symmetric critic gives the actor no gradient to pick a side at an obstacle dead ahead)
+mirror_augment_scope: all
 # [R] the same with the front and rear track of each side swapped (also an exact symmetry)
 track_swap_augment: 0.0
 # pipeline [R]
