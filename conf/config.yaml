@@ -33,6 +33,9 @@ train:
   trajectory_every: 0  # >0: save every k-th episode of env 0 step by step under trajectories/
   export: true  # write actor_exported.pt2 (torch.export) at the end
   progress: true  # tqdm bar
+  # the actor validation scores and best.pt / final.pt / actor snapshots / the export hold:
+  # online (the trained actor) or target (the TD3 target actor, its Polyak average at rate tau)
+  deploy_actor: online
   # validation: the deterministic actor on a fixed set (seeds no test protocol uses), one batch
   validate_every_frames: 100000  # run it every this many env frames (null or 0 = off)
   validation:  # rows of each group in the validation batch (see deepsea_rl/validation.py)

@@ -66,6 +66,7 @@ __all__ = [
     "make_optimizers",
     "make_qvalue",
     "make_target_updater",
+    "target_actor_state",
     "make_td3_loss",
     "make_update_fn",
     "update_step",
@@ -302,6 +303,17 @@ def make_td3_loss(
     # TD0Estimator raises gamma to this per-sample power (the n-step count k).
     loss.value_estimator.set_keys(steps_to_next_obs=STEPS_TO_NEXT_OBS)
     return loss
+
+
+def target_actor_state(loss: TD3Loss) -> dict[str, torch.Tensor]:
+    """The TD3 target actor's weights as a ``state_dict`` of the actor (detached views).
+
+    The target actor is the Polyak average of the actor (rate ``tau`` per actor update), so it
+    changes more slowly than the actor itself: ``train.deploy_actor=target`` validates and saves
+    it.
+    """
+    params = loss.target_actor_network_params.flatten_keys(".")
+    return {k: v.detach() for k, v in params.items()}
 
 
 def make_target_updater(loss: TD3Loss, tau: float = 0.0005) -> SoftUpdate:

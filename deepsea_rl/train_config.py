@@ -307,6 +307,7 @@ class TrainConfig:
     export: bool = True
     progress: bool = True
     validate_every_frames: int | None = None
+    deploy_actor: str = "online"
     validation: ValidationSettings | Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
@@ -360,6 +361,10 @@ class TrainConfig:
         _need(
             val is None or (_is_int(val) and val >= 0),
             f"train.validate_every_frames must be null or an integer >= 0 (0 = off), got {val!r}",
+        )
+        _need(
+            self.deploy_actor in ("online", "target"),
+            f"train.deploy_actor must be online or target, got {self.deploy_actor!r}",
         )
         for key in ("progress", "save_buffer", "export"):
             v = getattr(self, key)

@@ -26,6 +26,7 @@ Entry points: :func:`train` (takes the composed Hydra config; ``train.py`` is th
 
 from __future__ import annotations
 
+import copy
 import json
 import signal
 import time
@@ -51,6 +52,7 @@ from deepsea_rl.agent import (
     make_target_updater,
     make_td3_loss,
     make_update_fn,
+    target_actor_state,
 )
 from deepsea_rl.checkpoint import (
     CheckpointError,
@@ -542,6 +544,10 @@ class _Trainer:
         self.tracker = EpisodeTracker(
             algo.num_envs, train_cfg.rate_window, train_cfg.trajectory_every
         )
+        # the actor that validation scores and that best.pt / final.pt / snapshots / export hold
+        self._deployed = (
+            copy.deepcopy(self.comp.actor) if train_cfg.deploy_actor == "target" else None
+        )
         self.resumed_from: str | None = None
         if cfg.get("resume"):
             self._resume(cfg["resume"])
@@ -557,6 +563,14 @@ class _Trainer:
             self.validation_set = build_validation_set(train_cfg.validation, self.comp.env_config)
 
     # -------------------------------------------------------------- state
+    def deployed_actor(self) -> torch.nn.Module:
+        """The actor a user gets (``train.deploy_actor``): the online actor, or a copy holding
+        the TD3 target actor's weights (its Polyak average, rate ``algo.tau``), refreshed now."""
+        if self._deployed is None:
+            return self.comp.actor
+        self._deployed.load_state_dict(target_actor_state(self.comp.loss))
+        return self._deployed
+
     def _zero_stats(self) -> dict[str, Any]:
         z = torch.zeros((), device=self.comp.device)
         return {
@@ -587,13 +601,14 @@ class _Trainer:
         """Checkpoint dict (``deepsea_rl.checkpoint/1``); ``full=False``: actor-only snapshot."""
         c = self.comp
         data = actor_payload(
-            c.actor,
+            self.deployed_actor(),
             list(self.algo.actor_hidden),
             self.cfg,
             tie_sides=self.algo.actor_tie_sides,
             mirror=self.algo.actor_mirror,
         )
         data.update(
+            deployed_actor=self.train.deploy_actor,
             frames=self.counters.frames,
             updates=self.counters.updates,
             episodes=self.counters.episodes,
@@ -815,7 +830,7 @@ class _Trainer:
         from deepsea_rl.validation import run_validation
 
         c = self.counters
-        m = run_validation(self.comp.actor, self.validation_set)
+        m = run_validation(self.deployed_actor(), self.validation_set)
         self._last_val_frames = c.frames
         row = {"frames": c.frames, "updates": c.updates, "episodes": c.episodes, **m}
         path = self.run_dir / "validation.csv"
@@ -937,7 +952,7 @@ class _Trainer:
         if self.train.export and not interrupted:
             from deepsea_rl.export import export_actor
 
-            exported = str(export_actor(self.comp.actor, self.run_dir / "actor_exported.pt2"))
+            exported = str(export_actor(self.deployed_actor(), self.run_dir / "actor_exported.pt2"))
         summary = {
             "run_dir": str(self.run_dir),
             "stop_reason": reason,

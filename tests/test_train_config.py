@@ -169,6 +169,11 @@ def test_unknown_and_missing_keys_are_named():
         ("train", {"progress": "maybe"}, "train.progress must be true or false, got 'maybe'"),
         (
             "train",
+            {"deploy_actor": "ema"},
+            "train.deploy_actor must be online or target, got 'ema'",
+        ),
+        (
+            "train",
             {"checkpoint_every_minutes": float("nan")},
             "train.checkpoint_every_minutes must be null or a number >= 0, got nan",
         ),

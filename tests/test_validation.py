@@ -126,6 +126,44 @@ def test_training_writes_validation_csv_and_best_checkpoint(tmp_path):
     assert summary["best_checkpoint"].endswith("best.pt")
 
 
+def test_deploy_actor_target_saves_and_validates_the_target_actor(tmp_path):
+    """train.deploy_actor=target: final.pt's actor and the validation row of the final actor are
+    the TD3 target actor's (not the online actor's, which the training state still holds)."""
+    from test_training import TINY
+
+    from deepsea_rl.checkpoint import load_actor
+    from deepsea_rl.validation import build_validation_set, run_validation
+
+    val = "{roe: 2, ope: 2, straight: 1, s_path: 1, seed: 3}"
+    overrides = [
+        *TINY,
+        "train.frames=320",
+        "train.validate_every_frames=320",
+        f"train.validation={val}",
+        "train.export=false",
+        "train.deploy_actor=target",
+    ]
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=overrides)
+    train(cfg, run_dir=tmp_path)
+    data = load_checkpoint(tmp_path / "checkpoints" / "final.pt")
+    loss = data["training"]["loss"]
+    assert data["deployed_actor"] == "target"
+    for key, value in data["actor"].items():
+        assert torch.equal(value, loss[f"target_actor_network_params.{key}"]), key
+        online = loss[f"actor_network_params.{key}"]
+        assert not torch.equal(value, online), key  # 14 actor updates: the two differ
+    actor = load_actor(tmp_path / "checkpoints" / "final.pt")
+    from deepsea_rl.training import _env_config
+
+    vset = build_validation_set(cfg.train.validation, _env_config(cfg))
+    last = (tmp_path / "validation.csv").read_text().splitlines()
+    header, row = last[0].split(","), last[-1].split(",")
+    assert int(row[0]) == 320
+    got = run_validation(actor, vset)["score"]
+    assert float(row[header.index("score")]) == pytest.approx(got, rel=1e-5)
+
+
 def test_run_directory_means_best_pt_for_policies_and_newest_for_resume(tmp_path):
     """evaluate.py / export take a run dir's best.pt; resume takes the newest final/last."""
     import os
