@@ -258,9 +258,23 @@ def _mirror_state(s):
     )
 
 
-def test_physics_is_left_right_mirror_symmetric():
-    """Mirrored state + side-swapped commands and gains step to the mirrored state (the premise
-    of algo.actor_mirror)."""
+def _swap_tracks_state(s):
+    """Front and rear track of each side swapped: wheel speeds and slips L1<->L2, R1<->R2."""
+    swap = [1, 0, 3, 2]
+    return type(s)(
+        s.x, s.y, s.heading, s.speed, s.yaw_rate, s.wheel_speed[:, swap], s.slip[:, swap]
+    )
+
+
+@pytest.mark.parametrize(
+    ("state_map", "perm"),
+    [(_mirror_state, [2, 3, 0, 1]), (_swap_tracks_state, [1, 0, 3, 2])],
+    ids=["left_right_mirror", "front_rear_swap"],
+)
+def test_physics_is_symmetric_under_the_task_symmetries(state_map, perm):
+    """The mapped state with permuted commands and gains steps to the mapped state: the
+    left-right mirror (premise of algo.actor_mirror / algo.mirror_augment) and the front/rear
+    track swap (algo.track_swap_augment)."""
     gen = torch.Generator().manual_seed(5)
     c = PhysicsConstants.from_params(DynamicsParams())
     s = initial_state(6, x=1.0, y=torch.rand(6, generator=gen), heading=0.3)
@@ -269,36 +283,10 @@ def test_physics_is_left_right_mirror_symmetric():
     res = torch.rand(6, generator=gen) * 2000.0
     for _ in range(5):  # a few steps from rest so speed, yaw rate and slip are non-trivial
         s = control_step(s, cmd, xi, res, c)
-    swap = [2, 3, 0, 1]
     cmd = torch.rand(6, 4, generator=gen) * W_MAX  # a new command: the gains xi matter
     out = control_step(s, cmd, xi, res, c)
-    mirrored = control_step(_mirror_state(s), cmd[:, swap], xi[..., swap], res, c)
-    for a, b in zip(_mirror_state(out), mirrored, strict=True):
+    mapped = control_step(state_map(s), cmd[:, perm], xi[..., perm], res, c)
+    for a, b in zip(state_map(out), mapped, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
     assert out.yaw_rate.abs().max() > 1e-3  # the commands do turn the robot
-
-
-def test_physics_is_symmetric_under_swapping_front_and_rear_tracks():
-    """Swapping L1<->L2 and R1<->R2 (commands, gains, wheel speeds, slips) steps to the swapped
-    state: the premise of algo.track_swap_augment."""
-    gen = torch.Generator().manual_seed(7)
-    c = PhysicsConstants.from_params(DynamicsParams())
-    s = initial_state(6, x=1.0, y=torch.rand(6, generator=gen), heading=0.3)
-    cmd = torch.rand(6, 4, generator=gen) * W_MAX
-    xi = 0.9 + 0.2 * torch.rand(6, c.substeps, 4, generator=gen)
-    res = torch.rand(6, generator=gen) * 2000.0
-    for _ in range(5):
-        s = control_step(s, cmd, xi, res, c)
-    swap = [1, 0, 3, 2]
-
-    def swapped(st):
-        return type(st)(
-            st.x, st.y, st.heading, st.speed, st.yaw_rate, st.wheel_speed[:, swap], st.slip[:, swap]
-        )
-
-    cmd = torch.rand(6, 4, generator=gen) * W_MAX
-    out = control_step(s, cmd, xi, res, c)
-    other = control_step(swapped(s), cmd[:, swap], xi[..., swap], res, c)
-    for a, b in zip(swapped(out), other, strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
-    assert (s.slip[:, 0] - s.slip[:, 1]).abs().max() > 1e-4  # the two tracks do differ
+    assert (s.slip[:, 0] - s.slip[:, 1]).abs().max() > 1e-4  # front and rear tracks differ

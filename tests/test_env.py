@@ -360,6 +360,21 @@ def test_set_active_rows_rejects_a_wrong_mask():
         env.set_active_rows(torch.ones(3, dtype=torch.bool))
 
 
+def _random_robot(n: int, gen: torch.Generator):
+    """``n`` random robot states near the origin (m, rad, m/s), moving, with some slip."""
+    from deepsea_rl.dynamics import RobotState
+
+    return RobotState(
+        torch.rand(n, generator=gen) * 10,
+        torch.rand(n, generator=gen) * 10 - 5,
+        torch.rand(n, generator=gen) * 2 - 1,
+        torch.rand(n, generator=gen) * 0.8,
+        torch.rand(n, generator=gen) * 0.2 - 0.1,
+        torch.rand(n, 4, generator=gen),
+        torch.rand(n, 4, generator=gen) * 0.3,
+    )
+
+
 def test_observation_of_the_mirrored_world_is_the_mirrored_observation():
     """observe() of the world mirrored about x (noise off) = mirror_observation(observe()),
     with and without a detected obstacle (the premise of algo.actor_mirror)."""
@@ -371,15 +386,7 @@ def test_observation_of_the_mirrored_world_is_the_mirrored_observation():
     env = fixed_env(layout([[60.0, 0.0]], [[20.0, 10.0, 5.0]]))
     n = 8
     swap = [2, 3, 0, 1]
-    robot = RobotState(
-        torch.rand(n, generator=gen) * 10,
-        torch.rand(n, generator=gen) * 10 - 5,
-        torch.rand(n, generator=gen) * 2 - 1,
-        torch.rand(n, generator=gen) * 0.8,
-        torch.rand(n, generator=gen) * 0.2 - 0.1,
-        torch.rand(n, 4, generator=gen),
-        torch.rand(n, 4, generator=gen) * 0.3,
-    )
+    robot = _random_robot(n, gen)
     mirrored = RobotState(
         robot.x, -robot.y, -robot.heading, robot.speed, -robot.yaw_rate,
         robot.wheel_speed[:, swap], robot.slip[:, swap],
@@ -410,15 +417,7 @@ def test_observation_with_front_and_rear_tracks_swapped_is_the_swapped_observati
     gen = torch.Generator().manual_seed(4)
     env = fixed_env(layout([[60.0, 0.0]], [[20.0, 10.0, 5.0]]))
     n, swap = 8, [1, 0, 3, 2]
-    robot = RobotState(
-        torch.rand(n, generator=gen) * 10,
-        torch.rand(n, generator=gen) * 10 - 5,
-        torch.rand(n, generator=gen) * 2 - 1,
-        torch.rand(n, generator=gen) * 0.8,
-        torch.rand(n, generator=gen) * 0.2 - 0.1,
-        torch.rand(n, 4, generator=gen),
-        torch.rand(n, 4, generator=gen) * 0.3,
-    )
+    robot = _random_robot(n, gen)
     swapped = RobotState(
         robot.x, robot.y, robot.heading, robot.speed, robot.yaw_rate,
         robot.wheel_speed[:, swap], robot.slip[:, swap],
