@@ -29,7 +29,9 @@ actor_tie_sides: false  # [R] one actor output per side, copied to both its trac
 # 3 seeds each, docs/experiments.md
 actor_mirror: false
 # [R] probability that a sampled transition is replaced by its left-right mirror image (data
-# augmentation: the physics, sensors and reward are mirror-symmetric; the actor stays free)
+# augmentation: the physics, sensors and reward are mirror-symmetric; the actor stays free).
+# 0.5, 2 seeds: one seed stalls at obstacles (46 %); with scope obstacle_free, 2 seeds: faster
+# (+0.03-0.05 m/s), one seed worse at obstacles (docs/experiments.md)
 mirror_augment: 0.0
 # [R] which sampled rows may be mirrored: all, or obstacle_free (only where no obstacle is detected:
 # a symmetric critic gives the actor no gradient to pick a side at an obstacle dead ahead)
