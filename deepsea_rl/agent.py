@@ -66,9 +66,9 @@ __all__ = [
     "make_optimizers",
     "make_qvalue",
     "make_target_updater",
-    "target_actor_state",
     "make_td3_loss",
     "make_update_fn",
+    "target_actor_state",
     "update_step",
 ]
 

@@ -41,15 +41,15 @@ from deepsea_rl.td3_parts import (
     swap_tracks_action,
     swap_tracks_observation,
 )
+from deepsea_rl.train_config import MIRROR_SCOPES
 
 __all__ = [
-    "MIRROR_SCOPES",
     "TRAIN_KEYS",
     "DMSUTransform",
+    "augment_by_symmetry",
     "compute_td_target",
     "make_nstep_transform",
     "make_replay_buffer",
-    "augment_by_symmetry",
     "nstep_targets_reference",
     "sample_fields",
     "sampler_generator",
@@ -59,8 +59,6 @@ __all__ = [
 DONE_KEY = DONE
 #: Key the value target treats as terminal (ARCHITECTURE.md); alias of ``keys.TERMINAL``.
 TERMINAL_KEY = TERMINAL
-#: ``algo.mirror_augment_scope`` choices: mirror any sampled row, or only obstacle-free ones.
-MIRROR_SCOPES = ("all", "obstacle_free")
 #: What the TD3 update reads of a sampled transition (see :func:`sample_fields`).
 TRAIN_KEYS: tuple[NestedKey, ...] = (
     "observation",

@@ -40,6 +40,10 @@ LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 ENV_COMPILE_STEPS = (True, False, "auto")
 #: ``algo.actor_mirror`` / ``make_actor(mirror=...)`` choices: off, everywhere, obstacle-free only.
 MIRROR_MODES = (False, True, "obstacle_free")
+#: ``algo.mirror_augment_scope`` choices: mirror any sampled row, or only obstacle-free ones.
+MIRROR_SCOPES = ("all", "obstacle_free")
+#: ``train.deploy_actor`` choices: the online actor, or the TD3 target actor.
+DEPLOY_ACTORS = ("online", "target")
 
 
 def is_mirror_mode(value: Any) -> bool:
@@ -212,7 +216,7 @@ class AlgoConfig:
                 f"algo.{key} must be a probability in [0, 1], got {p!r}",
             )
         _need(
-            self.mirror_augment_scope in ("all", "obstacle_free"),
+            self.mirror_augment_scope in MIRROR_SCOPES,
             "algo.mirror_augment_scope must be all or obstacle_free, got "
             f"{self.mirror_augment_scope!r}",
         )
@@ -363,7 +367,7 @@ class TrainConfig:
             f"train.validate_every_frames must be null or an integer >= 0 (0 = off), got {val!r}",
         )
         _need(
-            self.deploy_actor in ("online", "target"),
+            self.deploy_actor in DEPLOY_ACTORS,
             f"train.deploy_actor must be online or target, got {self.deploy_actor!r}",
         )
         for key in ("progress", "save_buffer", "export"):
