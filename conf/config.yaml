@@ -35,7 +35,7 @@ train:
   progress: true  # tqdm bar
   # the actor validation scores and best.pt / final.pt / actor snapshots / the export hold:
   # online (the trained actor) or target (the TD3 target actor, its Polyak average at rate tau;
-  # 4 runs post hoc: more precise on 5 of 8 path rows, less on 3: docs/experiments.md)
+  # 5 runs post hoc: more precise on 8 of 10 path rows, less on 2: docs/experiments.md)
   deploy_actor: online
   # validation: the deterministic actor on a fixed set (seeds no test protocol uses), one batch
   validate_every_frames: 100000  # run it every this many env frames (null or 0 = off)

@@ -30,8 +30,8 @@ actor_tie_sides: false  # [R] one actor output per side, copied to both its trac
 actor_mirror: false
 # [R] probability that a sampled transition is replaced by its left-right mirror image (data
 # augmentation: the physics, sensors and reward are mirror-symmetric; the actor stays free).
-# 0.5, 2 seeds: one seed stalls at obstacles (46 %); with scope obstacle_free, 2 seeds: faster
-# (+0.03-0.05 m/s), one seed worse at obstacles (docs/experiments.md)
+# 0.5, 2 seeds: one seed stalls at obstacles (46 %); with scope obstacle_free (+ target actor),
+# 3 seeds: faster on every seed (+0.03-0.05 m/s), obstacles worse on 2 (docs/experiments.md)
 mirror_augment: 0.0
 # [R] which sampled rows may be mirrored: all, or obstacle_free (only where no obstacle is detected:
 # a symmetric critic gives the actor no gradient to pick a side at an obstacle dead ahead)
