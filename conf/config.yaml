@@ -37,6 +37,9 @@ train:
   # online (the trained actor) or target (the TD3 target actor, its Polyak average at rate tau;
   # 5 runs post hoc: more precise on 8 of 10 path rows, less on 2: docs/experiments.md)
   deploy_actor: online
+  # true: at every validation save both actors as checkpoints/validation/<frames>_{online,target}.pt
+  # (actor-only; each loads in evaluate.py), to compare them or re-select a checkpoint later
+  validation_snapshots: false
   # validation: the deterministic actor on a fixed set (seeds no test protocol uses), one batch
   validate_every_frames: 100000  # run it every this many env frames (null or 0 = off)
   validation:  # rows of each group in the validation batch (see deepsea_rl/validation.py)

@@ -312,6 +312,7 @@ class TrainConfig:
     progress: bool = True
     validate_every_frames: int | None = None
     deploy_actor: str = "online"
+    validation_snapshots: bool = False
     validation: ValidationSettings | Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
@@ -370,7 +371,7 @@ class TrainConfig:
             self.deploy_actor in DEPLOY_ACTORS,
             f"train.deploy_actor must be online or target, got {self.deploy_actor!r}",
         )
-        for key in ("progress", "save_buffer", "export"):
+        for key in ("progress", "save_buffer", "export", "validation_snapshots"):
             v = getattr(self, key)
             _need(isinstance(v, bool), f"train.{key} must be true or false, got {v!r}")
         ck_frames, ck_min = self.checkpoint_every_frames, self.checkpoint_every_minutes

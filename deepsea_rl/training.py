@@ -73,7 +73,7 @@ from deepsea_rl.replay import (
     sample_fields,
     sampler_generator,
 )
-from deepsea_rl.train_config import AlgoConfig, TrainConfig
+from deepsea_rl.train_config import DEPLOY_ACTORS, AlgoConfig, TrainConfig
 
 __all__ = [
     "BUFFER_KEYS",
@@ -597,18 +597,32 @@ class _Trainer:
             state["cuda"] = torch.cuda.get_rng_state(self.comp.device)
         return state
 
-    def payload(self, full: bool = True) -> dict[str, Any]:
-        """Checkpoint dict (``deepsea_rl.checkpoint/1``); ``full=False``: actor-only snapshot."""
+    def payload(self, full: bool = True, which: str | None = None) -> dict[str, Any]:
+        """Checkpoint dict (``deepsea_rl.checkpoint/1``); ``full=False``: actor-only snapshot.
+
+        ``which`` (``"online"`` / ``"target"``, actor-only snapshots) picks the actor to hold;
+        ``None`` holds the deployed one (``train.deploy_actor``).
+        """
         c = self.comp
+        which = which or self.train.deploy_actor
+        if which == self.train.deploy_actor:
+            actor = self.deployed_actor()
+        elif which == "online":
+            actor = c.actor
+        elif which == "target":
+            actor = copy.deepcopy(c.actor)
+            actor.load_state_dict(target_actor_state(c.loss))
+        else:
+            raise ValueError(f"payload(which=...) must be online or target, got {which!r}")
         data = actor_payload(
-            self.deployed_actor(),
+            actor,
             list(self.algo.actor_hidden),
             self.cfg,
             tie_sides=self.algo.actor_tie_sides,
             mirror=self.algo.actor_mirror,
         )
         data.update(
-            deployed_actor=self.train.deploy_actor,
+            deployed_actor=which,
             frames=self.counters.frames,
             updates=self.counters.updates,
             episodes=self.counters.episodes,
@@ -844,6 +858,13 @@ class _Trainer:
             for k, v in m.items():
                 if k != "wall_s":  # the phase timer logs it as time/validate_s
                     logger.log_scalar(f"val/{k}", float(v), step=c.frames)
+        if self.train.validation_snapshots:  # both actors, to re-select or compare later
+            for which in DEPLOY_ACTORS:
+                data = self.payload(full=False, which=which)
+                if which == self.train.deploy_actor:
+                    data["validation"] = {k: float(v) for k, v in m.items()}
+                name = f"{c.frames:010d}_{which}.pt"
+                save_checkpoint(data, self.run_dir / "checkpoints" / "validation" / name)
         if m["score"] > c.best_score:
             c.best_score, c.best_frames = float(m["score"]), int(c.frames)
             data = self.payload(full=False)

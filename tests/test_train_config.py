@@ -169,6 +169,11 @@ def test_unknown_and_missing_keys_are_named():
         ("train", {"progress": "maybe"}, "train.progress must be true or false, got 'maybe'"),
         (
             "train",
+            {"validation_snapshots": "yes"},
+            "train.validation_snapshots must be true or false, got 'yes'",
+        ),
+        (
+            "train",
             {"deploy_actor": "ema"},
             "train.deploy_actor must be online or target, got 'ema'",
         ),

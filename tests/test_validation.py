@@ -128,7 +128,8 @@ def test_training_writes_validation_csv_and_best_checkpoint(tmp_path):
 
 def test_deploy_actor_target_saves_and_validates_the_target_actor(tmp_path):
     """train.deploy_actor=target: final.pt's actor and the validation row of the final actor are
-    the TD3 target actor's (not the online actor's, which the training state still holds)."""
+    the TD3 target actor's (not the online actor's, which the training state still holds);
+    train.validation_snapshots keeps both actors of every validation."""
     from test_training import TINY
 
     from deepsea_rl.checkpoint import load_actor
@@ -142,6 +143,7 @@ def test_deploy_actor_target_saves_and_validates_the_target_actor(tmp_path):
         f"train.validation={val}",
         "train.export=false",
         "train.deploy_actor=target",
+        "train.validation_snapshots=true",
     ]
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("config", overrides=overrides)
@@ -153,6 +155,20 @@ def test_deploy_actor_target_saves_and_validates_the_target_actor(tmp_path):
         assert torch.equal(value, loss[f"target_actor_network_params.{key}"]), key
         online = loss[f"actor_network_params.{key}"]
         assert not torch.equal(value, online), key  # 14 actor updates: the two differ
+    snaps = tmp_path / "checkpoints" / "validation"
+    assert sorted(p.name for p in snaps.iterdir()) == [
+        "0000000320_online.pt",
+        "0000000320_target.pt",
+    ]
+    for which, prefix in (
+        ("online", "actor_network_params"),
+        ("target", "target_actor_network_params"),
+    ):
+        snap = load_checkpoint(snaps / f"0000000320_{which}.pt")
+        assert snap["deployed_actor"] == which and "training" not in snap
+        assert ("validation" in snap) == (which == "target")  # the scored (deployed) one
+        for key, value in snap["actor"].items():
+            assert torch.equal(value, loss[f"{prefix}.{key}"]), (which, key)
     actor = load_actor(tmp_path / "checkpoints" / "final.pt")
     from deepsea_rl.training import _env_config
 
