@@ -48,6 +48,10 @@ train:
     straight: 16
     s_path: 16
     seed: 1000003  # seeds the validation layouts and noise (namespace apart from evaluate.py's)
+    # best.pt score: mean success - mean collision + 0.1 x path speed - w x path deviation (m);
+    # 0.1 (4 seeds): same best.pt on 3, on the 4th straight 0.965 -> 0.119 m, s_path
+    # 0.939 -> 0.188 m, 0.07 m/s slower (docs/experiments.md, checkpoint selection)
+    deviation_weight: 0.1
 
 hydra:
   run:

@@ -12,9 +12,12 @@ forward speed, m/s) and, for the paths, ``deviation`` (mean distance to the refe
 The checkpoint score (``best.pt`` keeps the highest; ties keep the earlier one) is
 
     score = mean_g success_g  -  mean_{roe, ope} collision_g  +  0.1 * mean_{paths} speed_g
+            -  w * mean_{paths} deviation_g
 
-(success in [0, 1] per group, speed in m/s): completion first, collisions count twice as bad
-as a timeout, and between equally successful actors the faster one wins.
+(success in [0, 1] per group, speed in m/s, deviation in m; ``w`` is
+``train.validation.deviation_weight``, 1/m): completion first, collisions count twice as bad
+as a timeout, and between equally successful actors the faster one (and, with ``w > 0``, the
+more precise one) wins.
 """
 
 from __future__ import annotations
@@ -58,6 +61,7 @@ class ValidationSettings:
     straight: int = 16
     s_path: int = 16
     seed: int = 1000003
+    deviation_weight: float = 0.0  # w of the score, per m of mean path deviation
 
     def __post_init__(self) -> None:
         for name in GROUPS:
@@ -68,16 +72,20 @@ class ValidationSettings:
             raise ValueError("train.validation: every group has 0 rows; set at least one > 0")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int):
             raise ValueError(f"train.validation.seed must be an integer, got {self.seed!r}")
+        w = self.deviation_weight
+        if isinstance(w, bool) or not isinstance(w, int | float) or not 0 <= w < math.inf:
+            raise ValueError(
+                f"train.validation.deviation_weight must be a finite number >= 0, got {w!r}"
+            )
 
     @classmethod
     def from_mapping(cls, cfg: Mapping[str, Any] | None) -> ValidationSettings:
         """From the ``train.validation`` config block (unknown keys raise, naming them)."""
         cfg = dict(cfg or {})
-        unknown = sorted(set(cfg) - {*GROUPS, "seed"})
+        known = [*GROUPS, "seed", "deviation_weight"]
+        unknown = sorted(set(cfg) - set(known))
         if unknown:
-            raise ValueError(
-                f"train.validation: unknown key(s) {unknown}; known: {[*GROUPS, 'seed']}"
-            )
+            raise ValueError(f"train.validation: unknown key(s) {unknown}; known: {known}")
         return cls(**cfg)
 
 
@@ -90,6 +98,7 @@ class ValidationSet:
     env_config: EnvConfig
     seed: int
     references: dict[str, torch.Tensor] = field(default_factory=dict)
+    deviation_weight: float = 0.0  # the score's w (1/m), from ValidationSettings
 
 
 def _seed(seed: int, group: str) -> int:
@@ -153,7 +162,10 @@ def build_validation_set(
     p = max(x.waypoints.shape[1] for x in parts)
     k = max(x.obstacles.shape[1] for x in parts)
     layout = torch.cat([_pad(x, p, k) for x in parts])
-    return ValidationSet(layout, groups, env_config, _seed(settings.seed, "noise"), refs)
+    noise_seed = _seed(settings.seed, "noise")
+    return ValidationSet(
+        layout, groups, env_config, noise_seed, refs, float(settings.deviation_weight)
+    )
 
 
 def _mean(x: np.ndarray) -> float:
@@ -182,13 +194,14 @@ def run_validation(actor: nn.Module, vset: ValidationSet) -> dict[str, float]:
         out[f"{name}/speed"] = _mean(cols["average_speed"])
         if "deviation" in cols:
             out[f"{name}/deviation"] = _mean(cols["deviation"])
-    out["score"] = validation_score(out)
+    out["score"] = validation_score(out, vset.deviation_weight)
     out["wall_s"] = time.perf_counter() - t0  # wall-clock: in validation.csv, not in the logger
     return out
 
 
-def validation_score(metrics: Mapping[str, float]) -> float:
-    """The ``best.pt`` score of the module docstring, over the groups present in ``metrics``."""
+def validation_score(metrics: Mapping[str, float], deviation_weight: float = 0.0) -> float:
+    """The ``best.pt`` score of the module docstring, over the groups present in ``metrics``
+    (``deviation_weight``: its ``w``, 1/m)."""
     groups = [g for g in GROUPS if f"{g}/success" in metrics]
     success = sum(metrics[f"{g}/success"] for g in groups) / len(groups)
     obst = [g for g in OBSTACLE_GROUPS if g in groups]
@@ -196,4 +209,9 @@ def validation_score(metrics: Mapping[str, float]) -> float:
     collision = sum(metrics[f"{g}/collision"] for g in obst) / len(obst) if obst else 0.0
     speeds = [metrics[f"{g}/speed"] for g in paths if math.isfinite(metrics[f"{g}/speed"])]
     speed = sum(speeds) / len(speeds) if speeds else 0.0
-    return float(success - collision + 0.1 * speed)
+    score = success - collision + 0.1 * speed
+    if deviation_weight:
+        devs = [metrics.get(f"{g}/deviation", math.nan) for g in paths]
+        devs = [d for d in devs if math.isfinite(d)]
+        score -= deviation_weight * (sum(devs) / len(devs) if devs else 0.0)
+    return float(score)

@@ -77,6 +77,9 @@ def test_score_formula_by_hand():
     }
     expected = (0.9 + 0.5 + 1.0 + 0.5) / 4 - (0.1 + 0.3) / 2 + 0.1 * (0.8 + 0.6) / 2
     assert validation_score(m) == pytest.approx(expected)
+    m |= {"straight/deviation": 0.2, "s_path/deviation": 0.6}  # w = 0: deviation not counted
+    assert validation_score(m) == pytest.approx(expected)
+    assert validation_score(m, 0.1) == pytest.approx(expected - 0.1 * (0.2 + 0.6) / 2)
 
 
 def test_full_speed_policy_metrics_on_the_straight_path():
@@ -96,6 +99,8 @@ def test_bad_settings_name_the_value():
         ValidationSettings(roe=-1)
     with pytest.raises(ValueError, match="bogus"):
         ValidationSettings.from_mapping({"bogus": 3})
+    with pytest.raises(ValueError, match=r"deviation_weight must be .* got -0.1"):
+        ValidationSettings(deviation_weight=-0.1)
     with pytest.raises(ValueError, match="every group has 0 rows"):
         ValidationSettings(roe=0, ope=0, straight=0, s_path=0)
 
