@@ -35,7 +35,7 @@ train:
   progress: true  # tqdm bar
   # the actor validation scores and best.pt / final.pt / actor snapshots / the export hold:
   # online (the trained actor) or target (the TD3 target actor, its Polyak average at rate tau;
-  # 5 runs post hoc: more precise on 8 of 10 path rows, less on 2: docs/experiments.md)
+  # on the default, 4 seeds: no better than online: docs/experiments.md, checkpoint selection)
   deploy_actor: online
   # true: at every validation save both actors as checkpoints/validation/<frames>_{online,target}.pt
   # (actor-only; each loads in evaluate.py), to compare them or re-select a checkpoint later

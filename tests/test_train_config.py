@@ -64,7 +64,9 @@ def test_project_defaults_build_typed_settings():
     train = TrainConfig.from_mapping(TRAIN)
     assert train.frames == 800000 and train.episodes is None and not train.by_episodes
     assert train.validate_every == 100000
-    assert train.validation == ValidationSettings(roe=96, ope=96, straight=16, s_path=16)
+    assert train.validation == ValidationSettings(
+        roe=96, ope=96, straight=16, s_path=16, deviation_weight=0.1
+    )
     with pytest.raises(dataclasses.FrozenInstanceError):
         algo.nstep = 3  # type: ignore[misc]
 
@@ -87,7 +89,10 @@ def test_left_out_optional_keys_keep_their_old_meaning():
     assert (train.rate_window, train.trajectory_every, train.validate_every) == (100, 0, 0)
     assert (train.progress, train.save_buffer, train.export) == (True, True, True)
     assert train.checkpoint_every_frames is None and train.checkpoint_every_minutes is None
-    assert train.validation is None
+    assert train.validation is None and train.validation_snapshots is False
+    old_block = {"log_every_frames": 10, "frames": 50, "validate_every_frames": 10}
+    old_block["validation"] = {"roe": 1, "ope": 1, "straight": 1, "s_path": 1}
+    assert TrainConfig.from_mapping(old_block).validation.deviation_weight == 0.0  # old score
 
 
 def test_unknown_and_missing_keys_are_named():
