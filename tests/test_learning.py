@@ -75,6 +75,7 @@ SEEDS = (24, 1)
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)  # ~210 s on an idle 2-core machine, ~275 s beside a training run
 def test_short_training_reaches_the_target(tmp_path):
     """~2 min of training on `env=free` beats the untrained actor: >= 60 % success and +100
     return, for the first training seed or, failing that, the second."""
