@@ -27,6 +27,8 @@ from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, fields
 from typing import TYPE_CHECKING, Any, TypeVar
 
+from deepsea_rl.schedule import LR_SCHEDULES
+
 if TYPE_CHECKING:
     from deepsea_rl.validation import ValidationSettings
 
@@ -139,6 +141,9 @@ class AlgoConfig:
     env_compile_step: bool | str = "auto"
     update_impl: str = "fast"
     compile: bool | dict[str, Any] = False
+    lr_schedule: str = "constant"
+    lr_final_factor: float = 1.0
+    schedule_tau: bool = False
 
     def __post_init__(self) -> None:
         self._check_td3()
@@ -221,6 +226,25 @@ class AlgoConfig:
             f"{self.mirror_augment_scope!r}",
         )
 
+        _need(
+            self.lr_schedule in LR_SCHEDULES,
+            f"algo.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}",
+        )
+        f = self.lr_final_factor
+        _need(
+            _is_num(f) and 0 <= f <= 1,
+            f"algo.lr_final_factor must be a number in [0, 1], got {f!r}",
+        )
+        _need(
+            isinstance(self.schedule_tau, bool),
+            f"algo.schedule_tau must be true or false, got {self.schedule_tau!r}",
+        )
+        _need(
+            self.lr_schedule == "constant" or not self.compile,
+            f"algo.lr_schedule={self.lr_schedule} cannot run with algo.compile (every new rate "
+            "would recompile the update); set algo.compile=false",
+        )
+
     def _check_pipeline(self) -> None:
         _need(
             self.matmul_precision in PRECISIONS,
@@ -271,6 +295,7 @@ class AlgoConfig:
             "exploration_decay_every",
             "exploration_sigma_min",
             "updates_per_frame",
+            "lr_final_factor",
         ):
             put(self, key, float(getattr(self, key)))
         put(self, "actor_hidden", tuple(int(x) for x in self.actor_hidden))

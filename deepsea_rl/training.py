@@ -73,6 +73,7 @@ from deepsea_rl.replay import (
     sample_fields,
     sampler_generator,
 )
+from deepsea_rl.schedule import schedule_factor
 from deepsea_rl.train_config import DEPLOY_ACTORS, AlgoConfig, TrainConfig
 
 __all__ = [
@@ -539,6 +540,11 @@ class _Trainer:
         self.cfg = cfg
         self.run_dir = run_dir
         self.algo, self.train = algo, train_cfg
+        if algo.lr_schedule != "constant" and train_cfg.frames is None:
+            raise ValueError(
+                f"algo.lr_schedule={algo.lr_schedule} decays over train.frames, which is null; "
+                "set train.frames (the schedule's length in env frames)"
+            )
         self.comp = build(cfg)
         self.counters = Counters()
         self.tracker = EpisodeTracker(
@@ -561,6 +567,7 @@ class _Trainer:
             from deepsea_rl.validation import build_validation_set
 
             self.validation_set = build_validation_set(train_cfg.validation, self.comp.env_config)
+        self.rate_factor = 1.0
 
     # -------------------------------------------------------------- state
     def deployed_actor(self) -> torch.nn.Module:
@@ -728,11 +735,32 @@ class _Trainer:
             c.replay_buffer.extend(data.select(*BUFFER_KEYS))
         warm = self.counters.frames <= self.algo.warmup_frames
         if not warm and len(c.replay_buffer) >= self.algo.batch_size:
+            self._apply_rate_schedule()
             self.counters.update_debt += n_frames * self.algo.updates_per_frame
             n_up = int(self.counters.update_debt)
             self.counters.update_debt -= n_up
             self._updates(n_up, stop)
         return n_frames, n_done
+
+    def _apply_rate_schedule(self) -> None:
+        """Set the learning rates (and, with ``algo.schedule_tau``, the Polyak rate) for the
+        frames collected so far (:func:`deepsea_rl.schedule.schedule_factor`)."""
+        a = self.algo
+        if a.lr_schedule == "constant":
+            return
+        f = schedule_factor(
+            a.lr_schedule, self.counters.frames, self.train.frames, a.lr_final_factor
+        )
+        self.rate_factor = f
+        c = self.comp
+        for opt, base in ((c.actor_optimizer, a.actor_lr), (c.critic_optimizer, a.critic_lr)):
+            for group in opt.param_groups:
+                group["lr"] = base * f
+        if a.schedule_tau:
+            tau = a.tau * f
+            c.target_updater.eps = 1.0 - tau
+            if hasattr(c.update_fn, "polyak_weight"):  # FastTD3Update caches 1 - eps
+                c.update_fn.polyak_weight = tau
 
     def _updates(self, n_updates: int, stop: _StopRequest) -> None:
         c, bs = self.comp, self.algo.batch_size
@@ -791,6 +819,8 @@ class _Trainer:
             "train/episodes": c.episodes,
             "explore/sigma": float(self.comp.exploration.sigma),
         }
+        if self.algo.lr_schedule != "constant":
+            m["train/rate_factor"] = self.rate_factor
         if st["returns"]:
             m["train/episode_return"] = sum(st["returns"]) / len(st["returns"])
             m["train/episode_length"] = sum(st["lengths"]) / len(st["lengths"])

@@ -54,3 +54,8 @@ fused_adam: true  # single-kernel Adam
 env_compile_step: auto
 update_impl: fast  # fast: deepsea_rl.fast_td3 (TD3Loss maths, bit-identical, faster); torchrl: TD3Loss calls
 compile: false  # torch.compile the update (true or a dict of kwargs); 1.2-2x SLOWER on this CPU
+# [R] schedule of the learning rates over train.frames: constant (Table 4), linear or cosine from
+# the rates above to lr_final_factor times them; schedule_tau: the Polyak rate tau follows it
+lr_schedule: constant
+lr_final_factor: 1.0
+schedule_tau: false
