@@ -888,18 +888,21 @@ class _Trainer:
             for k, v in m.items():
                 if k != "wall_s":  # the phase timer logs it as time/validate_s
                     logger.log_scalar(f"val/{k}", float(v), step=c.frames)
+        deployed = None  # the deployed actor's snapshot with its validation row, built once
+        if self.train.validation_snapshots or m["score"] > c.best_score:
+            deployed = self.payload(full=False)
+            deployed["validation"] = {k: float(v) for k, v in m.items()}
         if self.train.validation_snapshots:  # both actors, to re-select or compare later
             for which in DEPLOY_ACTORS:
-                data = self.payload(full=False, which=which)
                 if which == self.train.deploy_actor:
-                    data["validation"] = {k: float(v) for k, v in m.items()}
+                    data = deployed
+                else:
+                    data = self.payload(full=False, which=which)
                 name = f"{c.frames:010d}_{which}.pt"
                 save_checkpoint(data, self.run_dir / "checkpoints" / "validation" / name)
         if m["score"] > c.best_score:
             c.best_score, c.best_frames = float(m["score"]), int(c.frames)
-            data = self.payload(full=False)
-            data["validation"] = {k: float(v) for k, v in m.items()}
-            save_checkpoint(data, self.run_dir / "checkpoints" / "best.pt")
+            save_checkpoint(deployed, self.run_dir / "checkpoints" / "best.pt")
         return m
 
     # -------------------------------------------------------------- main loop

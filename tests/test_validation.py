@@ -200,3 +200,27 @@ def test_run_directory_means_best_pt_for_policies_and_newest_for_resume(tmp_path
     assert resolve_policy_checkpoint(tmp_path) == ck / "best.pt"
     assert resolve_checkpoint_path(tmp_path) == ck / "final.pt"
     assert resolve_policy_checkpoint(ck / "final.pt") == ck / "final.pt"  # a file is a file
+
+
+def test_validation_does_not_change_training(tmp_path):
+    """Validating every 128 frames (with snapshots) leaves the trained weights bit-identical
+    to a run without validation: validation uses its own generator and no training RNG."""
+    from test_training import TINY
+
+    def final_loss_state(run_dir: Path, *extra: str) -> dict:
+        overrides = [*TINY, "train.frames=320", "train.export=false", *extra]
+        with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+            cfg = compose("config", overrides=overrides)
+        train(cfg, run_dir=run_dir)
+        return load_checkpoint(run_dir / "checkpoints" / "final.pt")["training"]["loss"]
+
+    plain = final_loss_state(tmp_path / "plain", "train.validate_every_frames=0")
+    validated = final_loss_state(
+        tmp_path / "validated",
+        "train.validate_every_frames=128",
+        "train.validation={roe: 2, ope: 2, straight: 0, s_path: 0, seed: 3}",  # no long paths
+        "train.validation_snapshots=true",
+    )
+    assert plain.keys() == validated.keys()
+    for key, value in plain.items():
+        assert torch.equal(value, validated[key]), key
