@@ -50,13 +50,18 @@ def _deviation(row: dict[str, float]) -> float:
     return 0.5 * (row["straight/deviation"] + row["s_path/deviation"])
 
 
+def _at_100k(row: dict) -> bool:
+    """A validation at a multiple of 100 k frames (the default cadence), e.g. 100 352."""
+    return round(row["frames"] / 50_000) % 2 == 0
+
+
 #: rule name -> (description, key of a validation row to maximise over the candidate rows,
 #: filter of candidate rows). Ties keep the earlier snapshot, as best.pt does.
 RULES: dict[str, tuple[str, Callable[[dict], float], Callable[[dict], bool]]] = {
     "score_100k": (
         "the best.pt score at the default 100 k cadence (every second validation)",
         lambda r: r["score"],
-        lambda r: r["index"] % 2 == 1,
+        _at_100k,
     ),
     "score": ("the best.pt score at every validation", lambda r: r["score"], lambda r: True),
     "score_dev": (
@@ -67,7 +72,7 @@ RULES: dict[str, tuple[str, Callable[[dict], float], Callable[[dict], bool]]] = 
     "score_dev_100k": (
         "best.pt score minus 0.1 x mean path deviation (m), at the 100 k cadence",
         lambda r: r["score"] - 0.1 * _deviation(r),
-        lambda r: r["index"] % 2 == 1,
+        _at_100k,
     ),
     "near_best_dev": (
         "least mean path deviation among snapshots within 0.01 of the best score",
@@ -83,25 +88,35 @@ RULES: dict[str, tuple[str, Callable[[dict], float], Callable[[dict], bool]]] = 
 }
 
 
-def validate_run(run: Path, cache: Path) -> list[dict]:
-    """Validation rows of every snapshot of ``run`` (both actors), in frame order; cached in
-    ``cache`` (a CSV that a rerun reads instead of validating again)."""
+def validate_run(
+    run: Path, cache: Path, overrides: dict[str, int] | None = None, actors=("online", "target")
+) -> list[dict]:
+    """Validation rows of every snapshot of ``run`` (``actors``), in frame order; cached in
+    ``cache`` (a CSV that a rerun reads instead of validating again).
+
+    The set is the run's ``train.validation`` with ``overrides`` (e.g. ``{"roe": 384}``) and
+    with ``deviation_weight`` 0, so ``score`` is the base score the rules build on. Stored rows
+    are checked against the recomputed ones when the set is the run's own.
+    """
     if cache.exists():
         rows = list(csv.DictReader(cache.open()))
         num = ("frames", "index")
         return [{k: (int(v) if k in num else v if k in ("run", "actor") else float(v))
                  for k, v in r.items()} for r in rows]  # fmt: skip
     cfg = OmegaConf.load(run / "resolved_config.yaml")
-    vset = build_validation_set(cfg.train.validation, _env_config(cfg))
+    settings = dict(OmegaConf.to_container(cfg.train.validation, resolve=True))
+    own = not overrides and not settings.get("deviation_weight", 0.0)
+    settings |= (overrides or {}) | {"deviation_weight": 0.0}
+    vset = build_validation_set(settings, _env_config(cfg))
     files = sorted((run / "checkpoints" / "validation").glob("*.pt"))
     if not files:
         raise SystemExit(f"{run}: no checkpoints/validation/*.pt (train.validation_snapshots=true)")
     rows = []
     for i, frames in enumerate(sorted({int(SNAPSHOT.fullmatch(f.name)[1]) for f in files})):
-        for actor in ("online", "target"):
+        for actor in actors:
             file = run / "checkpoints" / "validation" / f"{frames:010d}_{actor}.pt"
             m = run_validation(load_actor(file), vset)
-            stored = load_checkpoint(file).get("validation")
+            stored = load_checkpoint(file).get("validation") if own else None
             if stored is not None and abs(stored["score"] - m["score"]) > 1e-5:
                 raise SystemExit(f"{file}: stored score {stored['score']} != {m['score']}")
             rows.append({"run": run.name, "actor": actor, "frames": frames, "index": i, **m})
@@ -113,10 +128,10 @@ def validate_run(run: Path, cache: Path) -> list[dict]:
     return rows
 
 
-def pick(rows: list[dict]) -> list[dict]:
-    """One row per (actor, rule): the snapshot the rule picks from validation rows only."""
+def pick(rows: list[dict], pools=("online", "target", "either")) -> list[dict]:
+    """One row per (pool, rule): the snapshot the rule picks from validation rows only."""
     out = []
-    for actor in ("online", "target", "either"):
+    for actor in pools:
         mine = [r for r in rows if actor in ("either", r["actor"])]
         top = max(r["score"] for r in mine)
         mine = [{**r, "best_score": top} for r in mine]
@@ -145,7 +160,7 @@ def print_summary(table: list[dict]) -> None:
     labels = [label for label, *_ in ROWS]
     print("| pool | rule | " + " | ".join(labels) + " | targets met |")
     print("|---" * (len(labels) + 3) + "|")
-    for pool in ("online", "target", "either"):
+    for pool in dict.fromkeys(r["pool"] for r in table):
         for rule in RULES:
             rows = [r for r in table if r["pool"] == pool and r["rule"] == rule]
             cells = []
@@ -162,15 +177,31 @@ def main() -> None:
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--out", type=Path, default=Path("selection_study"))
     ap.add_argument("--trials", type=int, default=500)
+    ap.add_argument(
+        "--validation",
+        nargs="*",
+        default=[],
+        metavar="GROUP=N",
+        help="validation-set sizes instead of the run's (e.g. roe=384 ope=384)",
+    )
+    ap.add_argument("--online-only", action="store_true", help="only the online snapshots")
     args = ap.parse_args()
+    overrides = {}
+    for item in args.validation:
+        key, sep, val = item.partition("=")
+        if not sep or not val.isdigit():
+            raise SystemExit(f"--validation takes GROUP=N items, got {item!r}")
+        overrides[key] = int(val)
+    actors = ("online",) if args.online_only else ("online", "target")
+    pools = ("online",) if args.online_only else ("online", "target", "either")
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
     all_rows, table = [], []
     for run in args.runs:
         (args.out / run.name).mkdir(parents=True, exist_ok=True)
-        rows = validate_run(run, args.out / run.name / "validation_rows.csv")
+        rows = validate_run(run, args.out / run.name / "validation_rows.csv", overrides, actors)
         all_rows += rows
-        for r in pick(rows):
+        for r in pick(rows, pools):
             m = evaluate(run, r["frames"], r["actor"], args.out, args.trials)
             res = {"run": run.name, "pool": r["pool"], "rule": r["rule"], "actor": r["actor"]}
             res |= {"frames": r["frames"], "val_score": round(r["score"], 4)}
