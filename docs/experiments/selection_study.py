@@ -89,7 +89,11 @@ RULES: dict[str, tuple[str, Callable[[dict], float], Callable[[dict], bool]]] = 
 
 
 def validate_run(
-    run: Path, cache: Path, overrides: dict[str, int] | None = None, actors=("online", "target")
+    run: Path,
+    cache: Path,
+    overrides: dict[str, int] | None = None,
+    actors=("online", "target"),
+    only_100k: bool = False,
 ) -> list[dict]:
     """Validation rows of every snapshot of ``run`` (``actors``), in frame order; cached in
     ``cache`` (a CSV that a rerun reads instead of validating again).
@@ -113,6 +117,8 @@ def validate_run(
         raise SystemExit(f"{run}: no checkpoints/validation/*.pt (train.validation_snapshots=true)")
     rows = []
     for i, frames in enumerate(sorted({int(SNAPSHOT.fullmatch(f.name)[1]) for f in files})):
+        if only_100k and not _at_100k({"frames": frames}):
+            continue
         for actor in actors:
             file = run / "checkpoints" / "validation" / f"{frames:010d}_{actor}.pt"
             m = run_validation(load_actor(file), vset)
@@ -185,6 +191,9 @@ def main() -> None:
         help="validation-set sizes instead of the run's (e.g. roe=384 ope=384)",
     )
     ap.add_argument("--online-only", action="store_true", help="only the online snapshots")
+    ap.add_argument(
+        "--only-100k", action="store_true", help="only snapshots at multiples of 100 k frames"
+    )
     args = ap.parse_args()
     overrides = {}
     for item in args.validation:
@@ -199,7 +208,9 @@ def main() -> None:
     all_rows, table = [], []
     for run in args.runs:
         (args.out / run.name).mkdir(parents=True, exist_ok=True)
-        rows = validate_run(run, args.out / run.name / "validation_rows.csv", overrides, actors)
+        rows = validate_run(
+            run, args.out / run.name / "validation_rows.csv", overrides, actors, args.only_100k
+        )
         all_rows += rows
         for r in pick(rows, pools):
             m = evaluate(run, r["frames"], r["actor"], args.out, args.trials)
