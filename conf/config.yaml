@@ -43,8 +43,10 @@ train:
   # validation: the deterministic actor on a fixed set (seeds no test protocol uses), one batch
   validate_every_frames: 100000  # run it every this many env frames (null or 0 = off)
   validation:  # rows of each group in the validation batch (see deepsea_rl/validation.py)
-    roe: 96
-    ope: 96
+    # 384 obstacle layouts each: +40 % validation time over 96 (one batch: the cost is mostly per
+    # step), and best.pt met more targets on 2 of 4 seeds, none fewer (docs/experiments.md)
+    roe: 384
+    ope: 384
     straight: 16
     s_path: 16
     seed: 1000003  # seeds the validation layouts and noise (namespace apart from evaluate.py's)

@@ -56,8 +56,8 @@ PATH_GROUPS = ("straight", "s_path")
 class ValidationSettings:
     """Rows per group (0 drops the group) and the seed of the validation set."""
 
-    roe: int = 96
-    ope: int = 96
+    roe: int = 384
+    ope: int = 384
     straight: int = 16
     s_path: int = 16
     seed: int = 1000003

@@ -65,7 +65,7 @@ def test_project_defaults_build_typed_settings():
     assert train.frames == 800000 and train.episodes is None and not train.by_episodes
     assert train.validate_every == 100000
     assert train.validation == ValidationSettings(
-        roe=96, ope=96, straight=16, s_path=16, deviation_weight=0.1
+        roe=384, ope=384, straight=16, s_path=16, deviation_weight=0.1
     )
     with pytest.raises(dataclasses.FrozenInstanceError):
         algo.nstep = 3  # type: ignore[misc]
