@@ -239,11 +239,6 @@ class AlgoConfig:
             isinstance(self.schedule_tau, bool),
             f"algo.schedule_tau must be true or false, got {self.schedule_tau!r}",
         )
-        _need(
-            self.lr_schedule == "constant" or not self.compile,
-            f"algo.lr_schedule={self.lr_schedule} cannot run with algo.compile (every new rate "
-            "would recompile the update); set algo.compile=false",
-        )
 
     def _check_pipeline(self) -> None:
         _need(
@@ -278,6 +273,11 @@ class AlgoConfig:
             isinstance(self.compile, (bool, Mapping)),
             "algo.compile must be true, false or a mapping of torch.compile options, got "
             f"{self.compile!r}",
+        )
+        _need(
+            self.lr_schedule == "constant" or not self.compile,
+            f"algo.lr_schedule={self.lr_schedule} cannot run with algo.compile (every new rate "
+            "would recompile the update); set algo.compile=false or algo.lr_schedule=constant",
         )
 
     def _normalise(self) -> None:

@@ -44,6 +44,7 @@ OVERRIDES = [
     "algo.actor_lr=1e-3",
     "algo.critic_lr=1e-3",
     "algo.tau=0.005",
+    "algo.lr_schedule=constant",
     "algo.batch_size=256",
     "algo.num_envs=32",
     "algo.steps_per_batch=8",

@@ -60,7 +60,13 @@ def test_trainer_sets_rates_and_polyak_weight(tmp_path):
 def test_tau_stays_without_schedule_tau(tmp_path):
     """schedule_tau=false: the lrs follow the schedule, tau keeps its base value."""
     plain = OmegaConf.to_container(
-        _cfg("algo.lr_schedule=linear", "algo.lr_final_factor=0.5", "algo.tau=0.01"),
+        _cfg(
+            "algo.lr_schedule=linear",
+            "algo.lr_final_factor=0.5",
+            "algo.schedule_tau=false",
+            "algo.tau=0.01",
+            "algo.actor_lr=1e-4",
+        ),
         resolve=True,
     )
     algo, train_cfg = validate_config(plain)

@@ -4,9 +4,11 @@
 # Table 4 is the preset algo=td3_paper.
 name: td3
 gamma: 0.99  # [D] discount (Table 4: 0.95, a horizon of ~8 m at 0.8 m/s; obstacles need more)
-actor_lr: 1.0e-4  # [T4]
-critic_lr: 1.0e-4  # [T4]
-tau: 0.0005  # [T4] Polyak rate of the target networks
+# [D] learning rates and Polyak rate at the start of the run (Table 4: 1e-4, 1e-4, 5e-4, fixed);
+# they decay along lr_schedule below to 0.1x, i.e. to 3e-5 and 5e-4 at the end
+actor_lr: 3.0e-4
+critic_lr: 3.0e-4
+tau: 0.005
 buffer_size: 32000  # [T4] replay capacity (n-step transitions)
 batch_size: 512  # [T4]
 policy_noise: 0.2  # [T4] target policy smoothing sigma1
@@ -54,8 +56,11 @@ fused_adam: true  # single-kernel Adam
 env_compile_step: auto
 update_impl: fast  # fast: deepsea_rl.fast_td3 (TD3Loss maths, bit-identical, faster); torchrl: TD3Loss calls
 compile: false  # torch.compile the update (true or a dict of kwargs); 1.2-2x SLOWER on this CPU
-# [R] schedule of the learning rates over train.frames: constant (Table 4), linear or cosine from
-# the rates above to lr_final_factor times them; schedule_tau: the Polyak rate tau follows it
-lr_schedule: constant
-lr_final_factor: 1.0
-schedule_tau: false
+# [D] schedule of the learning rates over train.frames: constant (Table 4), linear or cosine from
+# the rates above to lr_final_factor times them; schedule_tau: the Polyak rate tau follows it.
+# cosine 3e-4 -> 3e-5 with tau, 4 seeds against fixed 1e-4: obstacles learnt by 100 k frames on
+# every seed, obstacles 97.5 vs 96.2 %, multidir 97.4 vs 95.2 %, straight 0.755 vs 0.703 m/s,
+# path deviation worse (straight 0.31 vs 0.16 m); docs/experiments.md
+lr_schedule: cosine
+lr_final_factor: 0.1
+schedule_tau: true

@@ -23,3 +23,6 @@ exploration_sigma_min: 0.0  # [T4] no floor
 policy_delay: 2  # [T4]
 nstep: 5  # [T4] the paper's best n (it compares 1..6)
 critic_layer_norm: false  # plain MLP critics
+lr_schedule: constant  # [T4] fixed rates
+lr_final_factor: 1.0
+schedule_tau: false
