@@ -69,7 +69,16 @@ from deepsea_rl.agent import exploration_sigma  # noqa: E402
 RESULTS = ROOT / "bench" / "results" / "sb3_compare.json"
 RUNS = ROOT / "bench" / "results" / "sb3_compare_runs"
 #: The comparison's base config (the issue's ``python train.py env=dte algo.nstep=5``).
-BASE_OVERRIDES = ("env=dte", "algo.nstep=5")
+#: The fixed rates of the measured comparison (SB3's TD3 has no schedule of tau, and the project
+#: default decays both rates and tau on a cosine): Table 4's 1e-4 / 1e-4 / 5e-4 on both sides.
+BASE_OVERRIDES = (
+    "env=dte",
+    "algo.nstep=5",
+    "algo.lr_schedule=constant",
+    "algo.actor_lr=1e-4",
+    "algo.critic_lr=1e-4",
+    "algo.tau=0.0005",
+)
 #: Extra train.py overrides of ours' side: a wall-time budget, no bar, no export/validation.
 OURS_FIXED = ("train.frames=null", "train.progress=false", "train.export=false")
 OUTCOMES = ("goal", "collision", "timeout")
@@ -105,6 +114,11 @@ def sb3_settings(
         raise ValueError(
             f"updates_per_frame {a['updates_per_frame']} x {n_envs} envs x train_freq "
             f"{train_freq} = {steps} gradient steps: choose a whole number >= 1"
+        )
+    if a.get("lr_schedule", "constant") != "constant":
+        raise ValueError(
+            f"algo.lr_schedule={a['lr_schedule']}: the SB3 side has fixed rates; "
+            "set algo.lr_schedule=constant"
         )
     if float(a["actor_lr"]) != float(a["critic_lr"]):
         raise ValueError("SB3's TD3 has one learning_rate for actor and critic; set them equal")

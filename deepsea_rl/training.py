@@ -543,7 +543,8 @@ class _Trainer:
         if algo.lr_schedule != "constant" and train_cfg.frames is None:
             raise ValueError(
                 f"algo.lr_schedule={algo.lr_schedule} decays over train.frames, which is null; "
-                "set train.frames (the schedule's length in env frames)"
+                "set train.frames (the schedule's length in env frames) or "
+                "algo.lr_schedule=constant"
             )
         self.comp = build(cfg)
         self.counters = Counters()

@@ -231,9 +231,10 @@ def test_compare_and_report():
 def test_ours_command_sets_the_wall_time_budget(tmp_path):
     cmd = sb3c.ours_command(0.5, 7, tmp_path / "ours", ["algo.critic_layer_norm=false"])
     assert cmd[1].endswith("train.py")
+    assert sb3c.BASE_OVERRIDES[:2] == ("env=dte", "algo.nstep=5")
+    assert "algo.lr_schedule=constant" in sb3c.BASE_OVERRIDES  # SB3 has fixed rates
     assert cmd[2:] == [
-        "env=dte",
-        "algo.nstep=5",
+        *sb3c.BASE_OVERRIDES,
         "algo.num_threads=1",
         "seed=7",
         "train.max_minutes=0.5",
