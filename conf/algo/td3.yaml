@@ -60,7 +60,7 @@ compile: false  # torch.compile the update (true or a dict of kwargs); 1.2-2x SL
 # the rates above to lr_final_factor times them; schedule_tau: the Polyak rate tau follows it.
 # cosine 3e-4 -> 3e-5 with tau, 4 seeds against fixed 1e-4: obstacles learnt by 100 k frames on
 # every seed, obstacles 97.5 vs 96.2 %, multidir 97.4 vs 95.2 %, straight 0.755 vs 0.703 m/s,
-# path deviation worse (straight 0.31 vs 0.16 m); docs/experiments.md
+# path deviation worse (straight 0.31 vs 0.16 m); 6 seeds in README Status; docs/experiments.md
 lr_schedule: cosine
 lr_final_factor: 0.1
 schedule_tau: true
