@@ -33,24 +33,28 @@ def test_cosine_by_hand():
     assert schedule_factor("cosine", 100, 100, 0.1) == pytest.approx(0.1)
 
 
-def test_trainer_sets_rates_and_polyak_weight(tmp_path):
-    """Half way through a linear 1 -> 0.5 schedule: both lrs and tau are 0.75 times their base."""
+def _scheduled(tmp_path, fraction: float, *overrides: str) -> _Trainer:
+    """A tiny trainer on a linear 1 -> 0.5 schedule, rates applied at ``fraction`` of the run."""
     plain = OmegaConf.to_container(
-        _cfg(
-            "algo.lr_schedule=linear",
-            "algo.lr_final_factor=0.5",
-            "algo.schedule_tau=true",
-            "algo.actor_lr=2e-4",
-            "algo.critic_lr=4e-4",
-            "algo.tau=0.01",
-        ),
-        resolve=True,
+        _cfg("algo.lr_schedule=linear", "algo.lr_final_factor=0.5", *overrides), resolve=True
     )
     algo, train_cfg = validate_config(plain)
     trainer = _Trainer(plain, tmp_path, algo, train_cfg)
-    trainer.counters.frames = train_cfg.frames // 2
+    trainer.counters.frames = int(train_cfg.frames * fraction)
     trainer._apply_rate_schedule()
-    c = trainer.comp
+    return trainer
+
+
+def test_trainer_sets_rates_and_polyak_weight(tmp_path):
+    """Half way through a linear 1 -> 0.5 schedule: both lrs and tau are 0.75 times their base."""
+    c = _scheduled(
+        tmp_path,
+        0.5,
+        "algo.schedule_tau=true",
+        "algo.actor_lr=2e-4",
+        "algo.critic_lr=4e-4",
+        "algo.tau=0.01",
+    ).comp
     assert [g["lr"] for g in c.actor_optimizer.param_groups] == pytest.approx([1.5e-4])
     assert [g["lr"] for g in c.critic_optimizer.param_groups] == pytest.approx([3e-4])
     assert c.update_fn.polyak_weight == pytest.approx(0.0075)
@@ -59,22 +63,11 @@ def test_trainer_sets_rates_and_polyak_weight(tmp_path):
 
 def test_tau_stays_without_schedule_tau(tmp_path):
     """schedule_tau=false: the lrs follow the schedule, tau keeps its base value."""
-    plain = OmegaConf.to_container(
-        _cfg(
-            "algo.lr_schedule=linear",
-            "algo.lr_final_factor=0.5",
-            "algo.schedule_tau=false",
-            "algo.tau=0.01",
-            "algo.actor_lr=1e-4",
-        ),
-        resolve=True,
-    )
-    algo, train_cfg = validate_config(plain)
-    trainer = _Trainer(plain, tmp_path, algo, train_cfg)
-    trainer.counters.frames = train_cfg.frames
-    trainer._apply_rate_schedule()
-    assert trainer.comp.actor_optimizer.param_groups[0]["lr"] == pytest.approx(0.5e-4)
-    assert trainer.comp.update_fn.polyak_weight == pytest.approx(0.01)
+    c = _scheduled(
+        tmp_path, 1.0, "algo.schedule_tau=false", "algo.tau=0.01", "algo.actor_lr=1e-4"
+    ).comp
+    assert c.actor_optimizer.param_groups[0]["lr"] == pytest.approx(0.5e-4)
+    assert c.update_fn.polyak_weight == pytest.approx(0.01)
 
 
 @pytest.mark.parametrize(
