@@ -3,7 +3,8 @@
 ``algo.lr_schedule`` names the shape of a factor ``f(t)`` in ``[final, 1]`` over the env frames
 ``t`` of ``train.frames``; the optimizers' learning rates are ``algo.actor_lr * f`` and
 ``algo.critic_lr * f`` and, with ``algo.schedule_tau``, the target networks' Polyak rate is
-``algo.tau * f``. ``constant`` (the default) is ``f = 1``: Table 4's fixed rates.
+``algo.tau * f``. ``constant`` is ``f = 1`` (fixed rates, as in Table 4 and
+``algo=td3_paper``); the project default (``conf/algo/td3.yaml``) is ``cosine`` to 0.1.
 """
 
 from __future__ import annotations
