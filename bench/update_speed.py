@@ -42,10 +42,13 @@ sys.path.insert(0, str(ROOT))
 from deepsea_rl import keys as K  # noqa: E402
 
 
-def _mlp(inp: int, out: int, hidden: list[int], tanh: bool = False) -> nn.Sequential:
+def _mlp(
+    inp: int, out: int, hidden: list[int], tanh: bool = False, layer_norm: bool = False
+) -> nn.Sequential:
+    """Linear (+ LayerNorm) + ReLU per hidden width, then a Linear (+ Tanh) output."""
     layers: list[nn.Module] = []
     for h in hidden:
-        layers += [nn.Linear(inp, h), nn.ReLU()]
+        layers += [nn.Linear(inp, h), *([nn.LayerNorm(h)] if layer_norm else []), nn.ReLU()]
         inp = h
     layers.append(nn.Linear(inp, out))
     if tanh:
@@ -54,11 +57,18 @@ def _mlp(inp: int, out: int, hidden: list[int], tanh: bool = False) -> nn.Sequen
 
 
 class PlainTD3:
-    """Hand-written TD3 (Fujimoto et al.) with the n-step discount ``γ^k`` per sample."""
+    """Hand-written TD3 (Fujimoto et al.) with the n-step discount ``γ^k`` per sample.
 
-    def __init__(self, hidden: list[int], gamma: float = 0.95, lr: float = 1e-4) -> None:
+    ``layer_norm=True`` gives both critics a LayerNorm after every hidden Linear (before the
+    ReLU), as ``algo.critic_layer_norm=true`` (the default) does for ours.
+    """
+
+    def __init__(
+        self, hidden: list[int], gamma: float = 0.95, lr: float = 1e-4, layer_norm: bool = False
+    ) -> None:
         self.actor = _mlp(12, 4, hidden, tanh=True)
-        self.q1, self.q2 = _mlp(16, 1, hidden), _mlp(16, 1, hidden)
+        self.q1 = _mlp(16, 1, hidden, layer_norm=layer_norm)
+        self.q2 = _mlp(16, 1, hidden, layer_norm=layer_norm)
         self.actor_t = copy.deepcopy(self.actor).requires_grad_(False)
         self.q1_t = copy.deepcopy(self.q1).requires_grad_(False)
         self.q2_t = copy.deepcopy(self.q2).requires_grad_(False)
@@ -141,9 +151,11 @@ def compose(overrides: list[str]):
         return hydra_compose("config", overrides=overrides)
 
 
-def _plain(args: argparse.Namespace, dev: torch.device, fused: bool = False) -> PlainTD3:
+def _plain(
+    args: argparse.Namespace, dev: torch.device, layer_norm: bool, fused: bool = False
+) -> PlainTD3:
     torch.manual_seed(0)
-    plain = PlainTD3(args.hidden)
+    plain = PlainTD3(args.hidden, layer_norm=layer_norm)
     for m in (plain.actor, plain.q1, plain.q2, plain.actor_t, plain.q1_t, plain.q2_t):
         m.to(dev)
     if fused:
@@ -170,6 +182,7 @@ def _build(args: argparse.Namespace, batch_size: int) -> tuple[Any, dict]:
             f"algo.steps_per_batch={args.steps_per_batch}",
             f"algo.device={args.device}",
             f"algo.matmul_precision={args.precision}",
+            *args.override,
         ]
     )
     plain_cfg = OmegaConf.to_container(cfg, resolve=True)
@@ -179,7 +192,9 @@ def _build(args: argparse.Namespace, batch_size: int) -> tuple[Any, dict]:
     return comp, plain_cfg
 
 
-def _variants(args: argparse.Namespace, comp: Any, batch_size: int) -> dict[str, Any]:
+def _variants(
+    args: argparse.Namespace, comp: Any, batch_size: int, layer_norm: bool
+) -> dict[str, Any]:
     """name -> ``f(i)`` doing update ``i`` (the actor every other one) of that variant."""
     from deepsea_rl.agent import make_update_fn
     from deepsea_rl.replay import sample_fields
@@ -196,8 +211,8 @@ def _variants(args: argparse.Namespace, comp: Any, batch_size: int) -> dict[str,
         )
         for impl in ("torchrl", "fast")
     }
-    plain = _plain(args, dev)
-    plain_fused = _plain(args, dev, fused=True)
+    plain = _plain(args, dev, layer_norm)  # the same networks as ours (LayerNorm critics or not)
+    plain_fused = _plain(args, dev, layer_norm, fused=True)
     batches = [random_batch(batch_size, s).to(dev) for s in range(8)]
     state = {"big": None, "j": 0}
 
@@ -247,7 +262,8 @@ def _print_times(
     """Print min / median per variant and the ratios; returns the medians (ms per update)."""
     print(
         f"TD3 update, batch {batch_size}, hidden {args.hidden}, threads {args.threads}, "
-        f"matmul precision {args.precision}, device {dev}, compile {args.compile} "
+        f"matmul precision {args.precision}, device {dev}, compile {args.compile}, "
+        f"LayerNorm critics {args.layer_norm} "
         f"(warm-up {warm:.1f} s)"
     )
     med = {k: statistics.median(v) for k, v in times.items()}
@@ -269,7 +285,8 @@ def _print_times(
 def time_batch(args: argparse.Namespace, batch_size: int) -> tuple[dict, Any]:
     """Interleaved timings (ms per update) of every variant at one batch size."""
     comp, plain_cfg = _build(args, batch_size)
-    fns = _variants(args, comp, batch_size)
+    args.layer_norm = bool(plain_cfg["algo"]["critic_layer_norm"])
+    fns = _variants(args, comp, batch_size, args.layer_norm)
     warm, times = _time_rounds(fns, args.rounds, args.chunk, comp.device)
     med = _print_times(args, batch_size, comp.device, warm, times)
     return med, (comp, plain_cfg)
@@ -290,6 +307,14 @@ def main() -> None:
     p.add_argument("--collect-batches", type=int, default=20)
     p.add_argument("--skip-collect", action="store_true")
     p.add_argument("--device", default="cpu")
+    p.add_argument(
+        "--override",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="Hydra override for our side, repeatable (e.g. algo.critic_layer_norm=false); "
+        "the plain side follows algo.critic_layer_norm",
+    )
     args = p.parse_args()
 
     torch.set_num_threads(args.threads)
