@@ -37,6 +37,12 @@ train:
   # online (the trained actor) or target (the TD3 target actor, its Polyak average at rate tau;
   # on the default, 4 seeds: no better than online: docs/experiments.md, checkpoint selection)
   deploy_actor: online
+  # the deployed actor (validation, best.pt / final.pt / snapshots / export) made left-right
+  # equivariant: obstacle_free = pi(s) = (f(s) + mirror(f(mirror(s)))) / 2 while no obstacle is
+  # detected (f: the trained actor, untouched), so a path gets no steering bias to one side;
+  # false = f itself, true = everywhere. 6 seeds, the same best.pt: straight deviation
+  # 0.32 -> 0.15 m, better on every seed; s_path mixed (docs/experiments.md)
+  deploy_mirror: obstacle_free
   # true: at every validation save both actors as checkpoints/validation/<frames>_{online,target}.pt
   # (actor-only; each loads in evaluate.py), to compare them or re-select a checkpoint later
   validation_snapshots: false

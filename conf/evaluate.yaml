@@ -9,6 +9,10 @@ checkpoint: null  # training checkpoint or exported actor file, or a run dir (it
 # UNSAFE opt-in: load an old-format checkpoint or a pickled nn.Module with the full pickle loader
 # (runs any code the file holds; only for files you trust). Default: weights_only loading
 allow_unsafe: false
+# re-deploy a checkpoint's actor with a left-right mirror (train.deploy_mirror): null = as saved
+# (runs since train.deploy_mirror hold obstacle_free), false = the trained actor without it,
+# obstacle_free = mirrored where no obstacle is detected, true = everywhere
+deploy_mirror: null
 protocol: all  # all | straight | s_path | s_tight | obstacles | multidir | repeat; list or comma string
 trials: 500  # trials per protocol (per direction for multidir: 8 x trials envs)
 seed: 0  # fixes the test set: layouts and env noise (same seed = same layouts for every policy)

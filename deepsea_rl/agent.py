@@ -68,6 +68,8 @@ __all__ = [
     "make_target_updater",
     "make_td3_loss",
     "make_update_fn",
+    "mirror_actor",
+    "unmirror_actor",
     "target_actor_state",
     "update_step",
 ]
@@ -137,6 +139,53 @@ def make_actor(
     if mirror == "obstacle_free":
         net = nn.Sequential(ObstacleFreeMirror(net))
     return TensorDictModule(net, in_keys=["observation"], out_keys=["action"])
+
+
+def mirror_actor(actor: TensorDictModule, mode: bool | str) -> TensorDictModule:
+    """The unmirrored actor ``actor`` (of :func:`make_actor`) deployed with the mirror ``mode``.
+
+    The result shares ``actor``'s modules (no copy: it follows its weights) and is laid out as
+    ``make_actor(..., mirror=mode)``, so its ``state_dict`` loads there: ``True`` gives
+    ``π(s) = (f(s) + M_a f(M_s s)) / 2`` everywhere, ``"obstacle_free"`` only while no obstacle is
+    detected, ``False`` returns ``actor`` itself. Used for ``train.deploy_mirror``: the trained
+    actor ``f`` stays free, the deployed one cannot steer with a bias to one side on a path.
+    """
+    if not is_mirror_mode(mode):
+        raise ValueError(f"mirror mode must be false, true or 'obstacle_free', got {mode!r}")
+    if not mode:
+        return actor
+    net = actor.module
+    if not isinstance(net, nn.Sequential) or any(
+        isinstance(m, (MirrorIn, MirrorOut, ObstacleFreeMirror)) for m in net
+    ):
+        raise ValueError("mirror_actor needs an unmirrored actor of make_actor(mirror=False)")
+    if mode == "obstacle_free":
+        wrapped: nn.Module = nn.Sequential(ObstacleFreeMirror(net))
+    else:
+        wrapped = nn.Sequential(MirrorIn(), *net, MirrorOut())
+    return TensorDictModule(wrapped, in_keys=list(actor.in_keys), out_keys=list(actor.out_keys))
+
+
+def unmirror_actor(actor: TensorDictModule, mode: bool | str) -> TensorDictModule:
+    """The inverse of :func:`mirror_actor`: the unmirrored actor ``f`` inside ``actor``.
+
+    Meaningful only where the mirror was added at deployment (``train.deploy_mirror``); an actor
+    trained with ``algo.actor_mirror`` learned ``f`` only as part of the mirrored policy.
+    """
+    if not is_mirror_mode(mode):
+        raise ValueError(f"mirror mode must be false, true or 'obstacle_free', got {mode!r}")
+    if not mode:
+        return actor
+    net = actor.module
+    if mode == "obstacle_free":
+        if not (len(net) == 1 and isinstance(net[0], ObstacleFreeMirror)):
+            raise ValueError("unmirror_actor: the actor has no obstacle-free mirror")
+        inner = net[0].net
+    else:
+        if not (isinstance(net[0], MirrorIn) and isinstance(net[-1], MirrorOut)):
+            raise ValueError("unmirror_actor: the actor has no mirror")
+        inner = nn.Sequential(*list(net)[1:-1])
+    return TensorDictModule(inner, in_keys=list(actor.in_keys), out_keys=list(actor.out_keys))
 
 
 def make_qvalue(

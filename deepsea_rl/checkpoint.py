@@ -60,7 +60,7 @@ from typing import Any
 import torch
 from tensordict.nn import TensorDictModule
 
-from deepsea_rl.agent import make_actor
+from deepsea_rl.agent import make_actor, mirror_actor, unmirror_actor
 from deepsea_rl.train_config import is_mirror_mode
 
 __all__ = [
@@ -328,10 +328,37 @@ def load_checkpoint(
 
 
 def load_actor(
-    path: str | Path, map_location: str | torch.device = "cpu", allow_unsafe: bool = False
+    path: str | Path,
+    map_location: str | torch.device = "cpu",
+    allow_unsafe: bool = False,
+    deploy_mirror: bool | str | None = None,
 ) -> TensorDictModule:
-    """Rebuild the deterministic actor of a checkpoint (``observation -> action``), in eval mode."""
+    """Rebuild the deterministic actor of a checkpoint (``observation -> action``), in eval mode.
+
+    ``deploy_mirror`` (``None`` = as saved): the trained actor deployed with this mirror instead
+    (``train.deploy_mirror``: ``False``, ``True`` or ``"obstacle_free"``); refused for an actor
+    trained with ``algo.actor_mirror``, whose inner network is no policy of its own.
+    """
+    if deploy_mirror is not None and not is_mirror_mode(deploy_mirror):
+        raise ValueError(
+            f"deploy_mirror must be false, true or obstacle_free, got {deploy_mirror!r}"
+        )
     data = load_checkpoint(path, map_location, allow_unsafe=allow_unsafe)
+    actor = _actor_of(data, path)
+    if deploy_mirror is None:
+        return actor
+    trained = _section(data.get("config", {}), "algo").get("actor_mirror", False)
+    if trained:
+        raise CheckpointError(
+            f"deploy_mirror={deploy_mirror} needs an actor trained without a mirror; "
+            f"{str(path)!r} was trained with algo.actor_mirror={trained}"
+        )
+    saved = data["actor_spec"].get("mirror", False)  # a mirror added at deployment, or none
+    return mirror_actor(unmirror_actor(actor, saved), deploy_mirror).eval()
+
+
+def _actor_of(data: Mapping[str, Any], path: str | Path) -> TensorDictModule:
+    """The actor of a loaded checkpoint dict as the file holds it (``path``: for messages)."""
     spec = data["actor_spec"]
     if not isinstance(spec, dict):
         raise CheckpointError(f"checkpoint {str(path)!r} actor_spec {spec!r} is no mapping")

@@ -193,7 +193,8 @@ def _run_stacked(plan: Sequence[Op], x: torch.Tensor, n: int) -> torch.Tensor:
             x = torch.relu_(x)
         elif kind == "layer_norm":
             x = F.layer_norm(x, op[3], None, None, op[4])
-            x = x * op[1].unsqueeze(-2) + op[2].unsqueeze(-2)
+            # TorchRL's vmapped LayerNorm rounds as (x * w) + b; add_ in place saves a tensor
+            x = (x * op[1].unsqueeze(-2)).add_(op[2].unsqueeze(-2))
         else:
             x = torch.tanh(x)
             if op[1] != 1.0 or op[2] != 0.0:

@@ -55,6 +55,7 @@ from deepsea_rl.checkpoint import (
     resolve_policy_checkpoint,
     safe_load,
 )
+from deepsea_rl.train_config import is_mirror_mode
 
 __all__ = [
     "PolicyError",
@@ -234,10 +235,23 @@ def _is_torchscript(path: Path) -> bool:
     return any(n.endswith("/constants.pkl") or n == "constants.pkl" for n in names)
 
 
-def _load_file(path: Path, allow_unsafe: bool = False) -> nn.Module:
-    """A checkpoint or exported actor file -> policy module (``CheckpointError`` if neither)."""
+def _load_file(path: Path, allow_unsafe: bool = False, deploy_mirror: Any = None) -> nn.Module:
+    """A checkpoint or exported actor file -> policy module (``CheckpointError`` if neither).
+
+    ``deploy_mirror`` (checkpoints only; ``None`` = as saved): deploy the trained actor with
+    this mirror instead (``train.deploy_mirror``), e.g. ``obstacle_free`` for an older run.
+    """
     path = resolve_policy_checkpoint(path)  # a file, or a run dir's best.pt (else final/last)
+
+    def no_mirror() -> None:
+        if deploy_mirror is not None:
+            raise PolicyError(
+                f"deploy_mirror={deploy_mirror} applies to a checkpoint's actor, not to the "
+                f"exported module {str(path)!r}"
+            )
+
     if path.suffix == ".pt2":
+        no_mirror()
         from deepsea_rl.export import load_exported_actor
 
         try:
@@ -253,6 +267,7 @@ def _load_file(path: Path, allow_unsafe: bool = False) -> nn.Module:
         _check_module_io(policy, path)
         return _finish(policy, {"name": path.stem, "kind": "exported", "path": str(path)})
     if path.suffix == ".ts" or _is_torchscript(path):
+        no_mirror()
         try:  # TorchScript: code for the TorchScript interpreter, no Python unpickling
             module = torch.jit.load(str(path), map_location="cpu")
         except Exception as exc:
@@ -270,11 +285,17 @@ def _load_file(path: Path, allow_unsafe: bool = False) -> nn.Module:
             f"{err}; expected a deepsea_rl checkpoint, a .pt2 or a .ts exported actor"
         ) from None
     if isinstance(data, nn.Module):  # only reachable with allow_unsafe (a pickled module)
+        no_mirror()
         policy = _wrap_module(data)
         _check_module_io(policy, path)
         return _finish(policy, {"name": path.stem, "kind": "exported", "path": str(path)})
     if isinstance(data, dict) and ("actor" in data or "format" in data):
-        actor = load_actor(path, allow_unsafe=allow_unsafe)  # validates format and actor_spec
+        if deploy_mirror is not None and not is_mirror_mode(deploy_mirror):
+            raise PolicyError(
+                f"deploy_mirror must be false, true or obstacle_free, got {deploy_mirror!r}"
+            )
+        # validates format and actor_spec; deploy_mirror: the trained actor re-deployed
+        actor = load_actor(path, allow_unsafe=allow_unsafe, deploy_mirror=deploy_mirror)
         config = data.get("config")
         info = {
             "name": "checkpoint",
@@ -282,6 +303,7 @@ def _load_file(path: Path, allow_unsafe: bool = False) -> nn.Module:
             "path": str(path.resolve()),
             "format": FORMAT,
             "actor_spec": data.get("actor_spec"),
+            "deploy_mirror": deploy_mirror,
             "config": _jsonable(config),
         }
         for key in ("episode", "episodes", "frames", "env_steps", "updates", "step"):
@@ -353,7 +375,11 @@ def load_policy(
             unsafe = options.get("allow_unsafe", False)
             if not isinstance(unsafe, bool):
                 raise PolicyError(f"allow_unsafe must be true or false, got {unsafe!r}")
-            return _load_file(Path(str(path)), allow_unsafe=allow_unsafe or unsafe)
+            return _load_file(
+                Path(str(path)),
+                allow_unsafe=allow_unsafe or unsafe,
+                deploy_mirror=options.get("deploy_mirror"),
+            )
         spec = name
     if isinstance(spec, Path):
         return _load_file(spec, allow_unsafe=allow_unsafe)

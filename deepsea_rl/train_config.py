@@ -337,6 +337,7 @@ class TrainConfig:
     progress: bool = True
     validate_every_frames: int | None = None
     deploy_actor: str = "online"
+    deploy_mirror: bool | str = False
     validation_snapshots: bool = False
     validation: ValidationSettings | Mapping[str, Any] | None = None
 
@@ -395,6 +396,10 @@ class TrainConfig:
         _need(
             self.deploy_actor in DEPLOY_ACTORS,
             f"train.deploy_actor must be online or target, got {self.deploy_actor!r}",
+        )
+        _need(
+            is_mirror_mode(self.deploy_mirror),
+            f"train.deploy_mirror must be false, true or obstacle_free, got {self.deploy_mirror!r}",
         )
         for key in ("progress", "save_buffer", "export", "validation_snapshots"):
             v = getattr(self, key)

@@ -52,6 +52,7 @@ from deepsea_rl.agent import (
     make_target_updater,
     make_td3_loss,
     make_update_fn,
+    mirror_actor,
     target_actor_state,
 )
 from deepsea_rl.checkpoint import (
@@ -546,6 +547,12 @@ class _Trainer:
                 "set train.frames (the schedule's length in env frames) or "
                 "algo.lr_schedule=constant"
             )
+        if train_cfg.deploy_mirror and algo.actor_mirror:
+            raise ValueError(
+                f"train.deploy_mirror={train_cfg.deploy_mirror} adds the mirror to the deployed "
+                f"actor, but algo.actor_mirror={algo.actor_mirror} already trains a mirrored one; "
+                "set train.deploy_mirror=false"
+            )
         self.comp = build(cfg)
         self.counters = Counters()
         self.tracker = EpisodeTracker(
@@ -555,6 +562,10 @@ class _Trainer:
         self._deployed = (
             copy.deepcopy(self.comp.actor) if train_cfg.deploy_actor == "target" else None
         )
+        # train.deploy_mirror: what validation scores and the files hold is the chosen actor
+        # seen through the mirror (a view sharing its weights; training is untouched)
+        self._deploy_mirror = train_cfg.deploy_mirror
+        self._deployed_view = mirror_actor(self._deployed or self.comp.actor, self._deploy_mirror)
         self.resumed_from: str | None = None
         if cfg.get("resume"):
             self._resume(cfg["resume"])
@@ -573,11 +584,11 @@ class _Trainer:
     # -------------------------------------------------------------- state
     def deployed_actor(self) -> torch.nn.Module:
         """The actor a user gets (``train.deploy_actor``): the online actor, or a copy holding
-        the TD3 target actor's weights (its Polyak average, rate ``algo.tau``), refreshed now."""
-        if self._deployed is None:
-            return self.comp.actor
-        self._deployed.load_state_dict(target_actor_state(self.comp.loss))
-        return self._deployed
+        the TD3 target actor's weights (its Polyak average, rate ``algo.tau``), refreshed now;
+        with ``train.deploy_mirror`` made left-right equivariant (:func:`mirror_actor`)."""
+        if self._deployed is not None:
+            self._deployed.load_state_dict(target_actor_state(self.comp.loss))
+        return self._deployed_view
 
     def _zero_stats(self) -> dict[str, Any]:
         z = torch.zeros((), device=self.comp.device)
@@ -616,10 +627,11 @@ class _Trainer:
         if which == self.train.deploy_actor:
             actor = self.deployed_actor()
         elif which == "online":
-            actor = c.actor
+            actor = mirror_actor(c.actor, self._deploy_mirror)
         elif which == "target":
             actor = copy.deepcopy(c.actor)
             actor.load_state_dict(target_actor_state(c.loss))
+            actor = mirror_actor(actor, self._deploy_mirror)
         else:
             raise ValueError(f"payload(which=...) must be online or target, got {which!r}")
         data = actor_payload(
@@ -627,7 +639,7 @@ class _Trainer:
             list(self.algo.actor_hidden),
             self.cfg,
             tie_sides=self.algo.actor_tie_sides,
-            mirror=self.algo.actor_mirror,
+            mirror=self._deploy_mirror or self.algo.actor_mirror,
         )
         data.update(
             deployed_actor=which,

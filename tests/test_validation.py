@@ -148,6 +148,7 @@ def test_deploy_actor_target_saves_and_validates_the_target_actor(tmp_path):
         f"train.validation={val}",
         "train.export=false",
         "train.deploy_actor=target",
+        "train.deploy_mirror=false",  # the files hold the raw actor (mirror: test below)
         "train.validation_snapshots=true",
     ]
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):

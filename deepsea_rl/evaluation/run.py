@@ -61,6 +61,8 @@ def _policy_spec(cfg: Mapping[str, Any]) -> Any:
     checkpoint = cfg.get("checkpoint")
     policy = cfg.get("policy")
     name = policy.get("name") if isinstance(policy, Mapping) else policy
+    mirror = cfg.get("deploy_mirror")  # None = the actor as its checkpoint holds it
+    extra = {} if mirror is None else {"deploy_mirror": mirror}
     if checkpoint not in (None, ""):
         if name not in (None, "checkpoint"):
             raise EvaluationError(
@@ -70,6 +72,7 @@ def _policy_spec(cfg: Mapping[str, Any]) -> Any:
             **(dict(policy) if isinstance(policy, Mapping) else {}),
             "name": "checkpoint",
             "path": str(checkpoint),
+            **extra,
         }
     if name in (None, "checkpoint"):
         path = policy.get("path") if isinstance(policy, Mapping) else None
@@ -77,6 +80,11 @@ def _policy_spec(cfg: Mapping[str, Any]) -> Any:
             raise EvaluationError(
                 "no policy to evaluate: pass checkpoint=PATH, or policy=straight / policy=classical"
             )
+        return {**policy, **extra} if isinstance(policy, Mapping) else policy
+    if mirror is not None:
+        raise EvaluationError(
+            f"deploy_mirror={mirror} applies to a checkpoint's actor, not to policy={name!r}"
+        )
     return policy
 
 
