@@ -94,9 +94,11 @@ def validate_run(
     overrides: dict[str, int] | None = None,
     actors=("online", "target"),
     only_100k: bool = False,
+    mirror: bool | str | None = None,
 ) -> list[dict]:
     """Validation rows of every snapshot of ``run`` (``actors``), in frame order; cached in
-    ``cache`` (a CSV that a rerun reads instead of validating again).
+    ``cache`` (a CSV that a rerun reads instead of validating again). ``mirror``: each
+    snapshot re-deployed with that ``deploy_mirror`` (``None``: as saved).
 
     The set is the run's ``train.validation`` with ``overrides`` (e.g. ``{"roe": 384}``) and
     with ``deviation_weight`` 0, so ``score`` is the base score the rules build on. Stored rows
@@ -121,8 +123,8 @@ def validate_run(
             continue
         for actor in actors:
             file = run / "checkpoints" / "validation" / f"{frames:010d}_{actor}.pt"
-            m = run_validation(load_actor(file), vset)
-            stored = load_checkpoint(file).get("validation") if own else None
+            m = run_validation(load_actor(file, deploy_mirror=mirror), vset)
+            stored = load_checkpoint(file).get("validation") if own and mirror is None else None
             if stored is not None and abs(stored["score"] - m["score"]) > 1e-5:
                 raise SystemExit(f"{file}: stored score {stored['score']} != {m['score']}")
             rows.append({"run": run.name, "actor": actor, "frames": frames, "index": i, **m})
@@ -148,7 +150,9 @@ def pick(rows: list[dict], pools=("online", "target", "either")) -> list[dict]:
     return out
 
 
-def evaluate(run: Path, frames: int, actor: str, out: Path, trials: int) -> dict:
+def evaluate(
+    run: Path, frames: int, actor: str, out: Path, trials: int, mirror: str | None = None
+) -> dict:
     """``evaluate.py`` on one snapshot (cached: an existing ``metrics.json`` is reused)."""
     dest = out / run.name / f"{frames:010d}_{actor}"
     if not (dest / "metrics.json").exists():
@@ -156,7 +160,7 @@ def evaluate(run: Path, frames: int, actor: str, out: Path, trials: int) -> dict
         cmd = [
             sys.executable, str(ROOT / "evaluate.py"), f"checkpoint={ck}", f"trials={trials}",
             "seed=0", "progress=false", f"hydra.run.dir={dest}",
-        ]  # fmt: skip
+        ] + ([] if mirror is None else [f"deploy_mirror={mirror}"])  # fmt: skip
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
     return json.loads((dest / "metrics.json").read_text())
 
@@ -192,6 +196,13 @@ def main() -> None:
     )
     ap.add_argument("--online-only", action="store_true", help="only the online snapshots")
     ap.add_argument(
+        "--deploy-mirror",
+        choices=["false", "true", "obstacle_free"],
+        default=None,
+        help="validate and evaluate every snapshot re-deployed with this mirror "
+        "(train.deploy_mirror; default: as saved)",
+    )
+    ap.add_argument(
         "--only-100k", action="store_true", help="only snapshots at multiples of 100 k frames"
     )
     args = ap.parse_args()
@@ -201,6 +212,7 @@ def main() -> None:
         if not sep or not val.isdigit():
             raise SystemExit(f"--validation takes GROUP=N items, got {item!r}")
         overrides[key] = int(val)
+    mirror = {"false": False, "true": True}.get(args.deploy_mirror, args.deploy_mirror)
     actors = ("online",) if args.online_only else ("online", "target")
     pools = ("online",) if args.online_only else ("online", "target", "either")
     torch.set_num_threads(1)
@@ -209,11 +221,16 @@ def main() -> None:
     for run in args.runs:
         (args.out / run.name).mkdir(parents=True, exist_ok=True)
         rows = validate_run(
-            run, args.out / run.name / "validation_rows.csv", overrides, actors, args.only_100k
+            run,
+            args.out / run.name / "validation_rows.csv",
+            overrides,
+            actors,
+            args.only_100k,
+            mirror,
         )
         all_rows += rows
         for r in pick(rows, pools):
-            m = evaluate(run, r["frames"], r["actor"], args.out, args.trials)
+            m = evaluate(run, r["frames"], r["actor"], args.out, args.trials, args.deploy_mirror)
             res = {"run": run.name, "pool": r["pool"], "rule": r["rule"], "actor": r["actor"]}
             res |= {"frames": r["frames"], "val_score": round(r["score"], 4)}
             met = 0
