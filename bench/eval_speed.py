@@ -22,8 +22,11 @@ of each, the ratio old/new, and whether the per-trial columns and the per-step r
 bit-identical between the two. ``--compiled-env`` adds a ``compiled`` variant: the working
 tree with ``MiningEnv(compile_step=True)`` (after one untimed run that compiles), compared
 with ``new`` the same way (it is faster but not bit-identical, so evaluation stays eager).
-``--profile``: one cProfile run per policy (new code), top entries by own time and by
-cumulative time. ``--repeats 0`` with ``--profile`` only profiles. Not a test.
+``--vs-deploy-mirror MODE`` adds the ``--checkpoint`` actor re-deployed with that mirror
+(``train.deploy_mirror``; e.g. ``false`` against a mirrored ``best.pt``: what the mirror costs;
+the two act differently, so they are not bit-identical). ``--profile``: one cProfile run per
+policy (new code), top entries by own time and by cumulative time. ``--repeats 0`` with
+``--profile`` only profiles. Not a test.
 """
 
 from __future__ import annotations
@@ -221,6 +224,12 @@ def _variants(
         new_pol = classical_policy(settings)
         old_pol = classical_policy(settings, old.get("classical")) if old else new_pol
     out: list[tuple[str, nn.Module, ModuleType | None]] = [("new", new_pol, None)]
+    if name == "network" and args.vs_deploy_mirror is not None:
+        if not args.checkpoint:
+            raise SystemExit("--vs-deploy-mirror needs --checkpoint (a trained actor file)")
+        mode = {"false": False, "true": True}.get(args.vs_deploy_mirror, args.vs_deploy_mirror)
+        spec = {"name": "checkpoint", "path": args.checkpoint, "deploy_mirror": mode}
+        out.append((f"mirror_{args.vs_deploy_mirror}", load_policy(spec), None))
     if old:
         out.append(("old", old_pol, old.get("rollout")))
     if args.compiled_env:
@@ -286,6 +295,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--repeats", type=int, default=1, help="timed rounds per variant")
     p.add_argument("--baseline", type=Path, default=None, help="folder of old module copies")
     p.add_argument("--compiled-env", action="store_true", help="also time compile_step=True")
+    p.add_argument(
+        "--vs-deploy-mirror",
+        choices=("false", "true", "obstacle_free"),
+        default=None,
+        help="also time the --checkpoint actor re-deployed with this mirror (train.deploy_mirror)",
+    )
     p.add_argument("--profile", action="store_true", help="cProfile one run per policy first")
     p.add_argument("--top", type=int, default=30, help="profile entries printed")
     p.add_argument("--json", type=Path, default=None, help="write the rows here")
