@@ -55,7 +55,6 @@ from deepsea_rl.checkpoint import (
     resolve_policy_checkpoint,
     safe_load,
 )
-from deepsea_rl.train_config import is_mirror_mode
 
 __all__ = [
     "PolicyError",
@@ -290,12 +289,12 @@ def _load_file(path: Path, allow_unsafe: bool = False, deploy_mirror: Any = None
         _check_module_io(policy, path)
         return _finish(policy, {"name": path.stem, "kind": "exported", "path": str(path)})
     if isinstance(data, dict) and ("actor" in data or "format" in data):
-        if deploy_mirror is not None and not is_mirror_mode(deploy_mirror):
-            raise PolicyError(
-                f"deploy_mirror must be false, true or obstacle_free, got {deploy_mirror!r}"
-            )
-        # validates format and actor_spec; deploy_mirror: the trained actor re-deployed
-        actor = load_actor(path, allow_unsafe=allow_unsafe, deploy_mirror=deploy_mirror)
+        try:  # validates format and actor_spec; deploy_mirror: the trained actor re-deployed
+            actor = load_actor(path, allow_unsafe=allow_unsafe, deploy_mirror=deploy_mirror)
+        except CheckpointError:
+            raise
+        except ValueError as exc:  # a bad deploy_mirror value
+            raise PolicyError(str(exc)) from None
         config = data.get("config")
         info = {
             "name": "checkpoint",

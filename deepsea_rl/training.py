@@ -565,7 +565,8 @@ class _Trainer:
         # train.deploy_mirror: what validation scores and the files hold is the chosen actor
         # seen through the mirror (a view sharing its weights; training is untouched)
         self._deploy_mirror = train_cfg.deploy_mirror
-        self._deployed_view = mirror_actor(self._deployed or self.comp.actor, self._deploy_mirror)
+        base = self.comp.actor if self._deployed is None else self._deployed
+        self._deployed_view = mirror_actor(base, self._deploy_mirror)
         self.resumed_from: str | None = None
         if cfg.get("resume"):
             self._resume(cfg["resume"])
