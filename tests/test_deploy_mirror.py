@@ -142,3 +142,14 @@ def test_deploy_mirror_bad_values_get_named_errors(tmp_path):
         _run(tmp_path, "train.deploy_mirror=obstacle_free", "algo.actor_mirror=true")
     with pytest.raises(EvaluationError, match="policy='classical'"):
         _policy_spec({"policy": "classical", "deploy_mirror": "obstacle_free"})
+
+
+def test_deploy_mirror_with_the_target_actor_holds_the_target_weights(tmp_path):
+    """deploy_actor=target + deploy_mirror: the file's actor is the target actor, mirrored."""
+    run = _run(tmp_path, "train.deploy_mirror=obstacle_free", "train.deploy_actor=target")
+    data = load_checkpoint(run / "checkpoints" / "final.pt")
+    assert data["actor_spec"]["mirror"] == "obstacle_free"
+    loss = data["training"]["loss"]
+    f = unmirror_actor(load_actor(run / "checkpoints" / "final.pt"), "obstacle_free")
+    for key, value in f.state_dict().items():
+        assert torch.equal(value, loss[f"target_actor_network_params.{key}"]), key
