@@ -40,7 +40,8 @@ train:
   # the deployed actor (validation, best.pt / final.pt / snapshots / export) made left-right
   # equivariant: obstacle_free = pi(s) = (f(s) + mirror(f(mirror(s)))) / 2 while no obstacle is
   # detected (f: the trained actor, untouched), so a path gets no steering bias to one side;
-  # false = f itself, true = everywhere. 6 seeds, the same best.pt: straight deviation
+  # false = f itself, true = everywhere (not applied on top of algo.actor_mirror, whose actor is
+  # already equivariant there). 6 seeds, the same best.pt: straight deviation
   # 0.32 -> 0.15 m, better on every seed; s_path mixed (docs/experiments.md)
   deploy_mirror: obstacle_free
   # true: at every validation save both actors as checkpoints/validation/<frames>_{online,target}.pt

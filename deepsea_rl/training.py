@@ -547,12 +547,6 @@ class _Trainer:
                 "set train.frames (the schedule's length in env frames) or "
                 "algo.lr_schedule=constant"
             )
-        if train_cfg.deploy_mirror and algo.actor_mirror:
-            raise ValueError(
-                f"train.deploy_mirror={train_cfg.deploy_mirror} adds the mirror to the deployed "
-                f"actor, but algo.actor_mirror={algo.actor_mirror} already trains a mirrored one; "
-                "set train.deploy_mirror=false"
-            )
         self.comp = build(cfg)
         self.counters = Counters()
         self.tracker = EpisodeTracker(
@@ -564,7 +558,9 @@ class _Trainer:
         )
         # train.deploy_mirror: what validation scores and the files hold is the chosen actor
         # seen through the mirror (a view sharing its weights; training is untouched)
-        self._deploy_mirror = train_cfg.deploy_mirror
+        # (an actor trained with algo.actor_mirror is already equivariant off obstacles, so the
+        # deployment mirror would change nothing there: it is not applied twice)
+        self._deploy_mirror = False if algo.actor_mirror else train_cfg.deploy_mirror
         base = self.comp.actor if self._deployed is None else self._deployed
         self._deployed_view = mirror_actor(base, self._deploy_mirror)
         self.resumed_from: str | None = None

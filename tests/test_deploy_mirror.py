@@ -11,7 +11,7 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 
 from deepsea_rl.agent import make_actor, mirror_actor, unmirror_actor
-from deepsea_rl.checkpoint import load_actor, load_checkpoint
+from deepsea_rl.checkpoint import CheckpointError, load_actor, load_checkpoint
 from deepsea_rl.policies import PolicyError, load_policy
 from deepsea_rl.td3_parts import mirror_action, mirror_observation
 from deepsea_rl.training import _env_config, train
@@ -132,14 +132,18 @@ def test_evaluate_deploy_mirror_redeploys_a_checkpoint(runs):
 
 
 def test_deploy_mirror_bad_values_get_named_errors(tmp_path):
-    """An unknown mode, and a mirror on top of a mirrored trained actor, are refused by name."""
+    """An unknown mode is refused by name; a run trained with algo.actor_mirror keeps its own
+    mirror, and re-deploying its actor with another one is refused by name."""
     from deepsea_rl.evaluation.run import EvaluationError, _policy_spec
     from deepsea_rl.train_config import TrainConfig
 
     with pytest.raises(ValueError, match="train.deploy_mirror must be.*'both'"):
         TrainConfig(log_every_frames=1, frames=10, deploy_mirror="both")
-    with pytest.raises(ValueError, match="algo.actor_mirror=True"):
-        _run(tmp_path, "train.deploy_mirror=obstacle_free", "algo.actor_mirror=true")
+    run = _run(tmp_path, "train.deploy_mirror=obstacle_free", "algo.actor_mirror=true")
+    data = load_checkpoint(run / "checkpoints" / "final.pt")
+    assert data["actor_spec"]["mirror"] is True  # the trained mirror, not wrapped twice
+    with pytest.raises(CheckpointError, match="algo.actor_mirror=True"):
+        load_actor(run / "checkpoints" / "final.pt", deploy_mirror="obstacle_free")
     with pytest.raises(EvaluationError, match="policy='classical'"):
         _policy_spec({"policy": "classical", "deploy_mirror": "obstacle_free"})
 
