@@ -141,6 +141,13 @@ def make_actor(
     return TensorDictModule(net, in_keys=["observation"], out_keys=["action"])
 
 
+def _check_mirror_mode(mode: bool | str) -> bool | str:
+    """``mode`` if it is a mirror mode (false, true, ``"obstacle_free"``); else ValueError."""
+    if not is_mirror_mode(mode):
+        raise ValueError(f"mirror mode must be false, true or 'obstacle_free', got {mode!r}")
+    return mode
+
+
 def mirror_actor(actor: TensorDictModule, mode: bool | str) -> TensorDictModule:
     """The unmirrored actor ``actor`` (of :func:`make_actor`) deployed with the mirror ``mode``.
 
@@ -150,9 +157,7 @@ def mirror_actor(actor: TensorDictModule, mode: bool | str) -> TensorDictModule:
     detected, ``False`` returns ``actor`` itself. Used for ``train.deploy_mirror``: the trained
     actor ``f`` stays free, the deployed one cannot steer with a bias to one side on a path.
     """
-    if not is_mirror_mode(mode):
-        raise ValueError(f"mirror mode must be false, true or 'obstacle_free', got {mode!r}")
-    if not mode:
+    if not _check_mirror_mode(mode):
         return actor
     net = actor.module
     if not isinstance(net, nn.Sequential) or any(
@@ -172,9 +177,7 @@ def unmirror_actor(actor: TensorDictModule, mode: bool | str) -> TensorDictModul
     Meaningful only where the mirror was added at deployment (``train.deploy_mirror``); an actor
     trained with ``algo.actor_mirror`` learned ``f`` only as part of the mirrored policy.
     """
-    if not is_mirror_mode(mode):
-        raise ValueError(f"mirror mode must be false, true or 'obstacle_free', got {mode!r}")
-    if not mode:
+    if not _check_mirror_mode(mode):
         return actor
     net = actor.module
     if mode == "obstacle_free":
