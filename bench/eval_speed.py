@@ -24,7 +24,9 @@ tree with ``MiningEnv(compile_step=True)`` (after one untimed run that compiles)
 with ``new`` the same way (it is faster but not bit-identical, so evaluation stays eager).
 ``--vs-deploy-mirror MODE`` adds the ``--checkpoint`` actor re-deployed with that mirror
 (``train.deploy_mirror``; e.g. ``false`` against a mirrored ``best.pt``: what the mirror costs;
-the two act differently, so they are not bit-identical). ``--profile``: one cProfile run per
+the two act differently, so they are not bit-identical). ``--vs-whole-batch`` adds the network
+actor acting on the whole batch every step (``whole_batch``: no live-row subsets, the mirrored
+half on every row), which must be bit-identical to ``new``. ``--profile``: one cProfile run per
 policy (new code), top entries by own time and by cumulative time. ``--repeats 0`` with
 ``--profile`` only profiles. Not a test.
 """
@@ -33,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import copy
 import cProfile
 import functools
 import importlib.util
@@ -117,7 +120,22 @@ def network_policy(checkpoint: str | None) -> nn.Module:
     from deepsea_rl.agent import make_actor
 
     torch.manual_seed(0)
-    return load_policy(make_actor(hidden=(128, 128)))
+    policy = load_policy(make_actor(hidden=(128, 128)))
+    policy.rowwise = True  # an MLP, as a checkpoint actor is (deepsea_rl.policies)
+    return policy
+
+
+def whole_batch(policy: nn.Module) -> nn.Module:
+    """``policy`` acting as before the live-row subsets: on every row of the batch each step,
+    and (mirrored actors) the mirror half on every row (``ObstacleFreeMirror.subset_rows``)."""
+    from deepsea_rl.td3_parts import ObstacleFreeMirror
+
+    policy = copy.deepcopy(policy)
+    policy.rowwise = False
+    for module in policy.modules():
+        if isinstance(module, ObstacleFreeMirror):
+            module.subset_rows = False
+    return policy
 
 
 def classical_policy(settings: EvalSettings, module: ModuleType | None = None) -> nn.Module:
@@ -230,6 +248,8 @@ def _variants(
         mode = {"false": False, "true": True}.get(args.vs_deploy_mirror, args.vs_deploy_mirror)
         spec = {"name": "checkpoint", "path": args.checkpoint, "deploy_mirror": mode}
         out.append((f"mirror_{args.vs_deploy_mirror}", load_policy(spec), None))
+    if name == "network" and args.vs_whole_batch:
+        out.append(("whole_batch", whole_batch(new_pol), None))
     if old:
         out.append(("old", old_pol, old.get("rollout")))
     if args.compiled_env:
@@ -300,6 +320,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         choices=("false", "true", "obstacle_free"),
         default=None,
         help="also time the --checkpoint actor re-deployed with this mirror (train.deploy_mirror)",
+    )
+    p.add_argument(
+        "--vs-whole-batch",
+        action="store_true",
+        help="also time the network actor acting on every row (no live-row subsets)",
     )
     p.add_argument("--profile", action="store_true", help="cProfile one run per policy first")
     p.add_argument("--top", type=int, default=30, help="profile entries printed")

@@ -309,6 +309,7 @@ def _load_file(path: Path, allow_unsafe: bool = False, deploy_mirror: Any = None
             if isinstance(data.get(key), (int, float)):
                 info[key] = data[key]
         actor.run_facts = read_run_facts(data)  # n, training seed, ... (plain fields)
+        actor.rowwise = True  # an MLP on the observation: evaluation may act on live rows only
         return _finish(actor, info)
     raise CheckpointError(
         f"checkpoint {str(path)!r} holds a {type(data).__name__}; expected a deepsea_rl "

@@ -27,6 +27,7 @@ __all__ = [
     "mirror_observation",
     "mirror_pair",
     "no_obstacle_detected",
+    "rows_forward",
     "swap_tracks_action",
     "swap_tracks_observation",
 ]
@@ -145,6 +146,27 @@ def no_obstacle_detected(obs: torch.Tensor) -> torch.Tensor:
     return obs[..., 1:2] >= 1.0
 
 
+#: Fewest rows :func:`rows_forward` hands to a network (see there).
+MIN_FORWARD_ROWS = 16
+
+
+def rows_forward(net: nn.Module, x: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """``net(x[rows])`` for a row-wise network (an MLP), computed on at least
+    :data:`MIN_FORWARD_ROWS` rows of ``x`` where it has that many.
+
+    A float32 matmul on a handful of rows can take another kernel than on many (on this
+    project's x86 CPUs fewer than 7 rows differ from a large batch in the last bit), so a
+    small selection is padded with other rows of ``x`` and the padding dropped again: the
+    selected rows then get the same numbers as inside one large batch. ``rows``: bool ``[N]``.
+    """
+    n = x.shape[0]
+    if int(rows.sum()) >= min(MIN_FORWARD_ROWS, n):
+        return net(x[rows])
+    keep = rows.clone()
+    keep[: min(MIN_FORWARD_ROWS, n)] = True
+    return net(x[keep])[rows[keep]]
+
+
 class ObstacleFreeMirror(nn.Module):
     """The actor ``net`` made left-right equivariant where no obstacle is detected.
 
@@ -158,9 +180,23 @@ class ObstacleFreeMirror(nn.Module):
     def __init__(self, net: nn.Module) -> None:
         super().__init__()
         self.net = net
+        #: acting (CPU, no grad): run the mirrored half on the obstacle-free rows only
+        self.subset_rows = True
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.combine(x, self.net(mirror_pair(x)))
+        stacked = not self.subset_rows or torch.is_grad_enabled() or x.device.type != "cpu"
+        stacked = stacked or x.numel() == 0
+        if stacked or torch.compiler.is_compiling() or x.numel() < MIN_FORWARD_ROWS * x.shape[-1]:
+            return self.combine(x, self.net(mirror_pair(x)))
+        # acting on CPU (collection, validation, evaluation): the mirrored half only on the rows
+        # that use it; the same numbers as the stacked call (rows_forward), less work at obstacles
+        flat = x.reshape(-1, x.shape[-1])
+        y = self.net(flat)
+        free = no_obstacle_detected(flat).squeeze(-1)
+        if bool(free.any()):
+            y_m = rows_forward(self.net, mirror_observation(flat), free)
+            y = y.index_put((free,), 0.5 * (y[free] + mirror_action(y_m)))
+        return y.reshape(*x.shape[:-1], y.shape[-1])
 
     @staticmethod
     def combine(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

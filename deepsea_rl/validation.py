@@ -181,6 +181,7 @@ def run_validation(actor: nn.Module, vset: ValidationSet) -> dict[str, float]:
     """
     t0 = time.perf_counter()
     device = next(iter(actor.parameters()), torch.empty(0)).device
+    actor.rowwise = True  # the training actor is an MLP: the rollout may act on live rows only
     steps = rollout(
         actor, vset.layout.to(device), vset.env_config, seed=vset.seed, device=device
     ).to("cpu")

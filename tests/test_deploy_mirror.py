@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -12,8 +13,10 @@ from tensordict import TensorDict
 
 from deepsea_rl.agent import make_actor, mirror_actor, unmirror_actor
 from deepsea_rl.checkpoint import CheckpointError, load_actor, load_checkpoint
+from deepsea_rl.config import EnvConfig
+from deepsea_rl.evaluation import EvalSettings, run_protocol
 from deepsea_rl.policies import PolicyError, load_policy
-from deepsea_rl.td3_parts import mirror_action, mirror_observation
+from deepsea_rl.td3_parts import mirror_action, mirror_observation, mirror_pair, rows_forward
 from deepsea_rl.training import _env_config, train
 from deepsea_rl.validation import build_validation_set, run_validation
 
@@ -157,3 +160,59 @@ def test_deploy_mirror_with_the_target_actor_holds_the_target_weights(tmp_path):
     f = unmirror_actor(load_actor(run / "checkpoints" / "final.pt"), "obstacle_free")
     for key, value in f.state_dict().items():
         assert torch.equal(value, loss[f"target_actor_network_params.{key}"]), key
+
+
+@pytest.mark.parametrize("n", [1, 5, 16, 40, 300])
+def test_obstacle_free_mirror_acting_path_equals_the_stacked_forward(n: int) -> None:
+    """Acting on CPU without grad (mirrored half only on obstacle-free rows) gives the
+    stacked two-batch forward's actions, at every batch size and share of free rows."""
+    torch.manual_seed(0)
+    net = mirror_actor(make_actor(hidden=(32, 32)), "obstacle_free").module[0]
+    x = _obs(n)
+    x[::3, 1] = 0.2  # every third row detects an obstacle
+    with torch.no_grad():
+        acting = net(x)
+        stacked = net.combine(x, net.net(mirror_pair(x)))
+        assert torch.allclose(acting, stacked, rtol=0.0, atol=1e-6)
+        assert torch.allclose(net(x[None]), stacked[None], rtol=0.0, atol=1e-6)  # leading dims
+    assert net(x).requires_grad  # with grad (training): the stacked path, differentiable
+
+
+def test_rows_forward_pads_a_small_selection_and_returns_only_its_rows() -> None:
+    """rows_forward(net, x, rows) is net(x[rows]), also for fewer rows than its padding."""
+    torch.manual_seed(0)
+    net = make_actor(hidden=(8,)).module
+    x = torch.randn(40, 12)
+    for picked in ([3], [0, 39], list(range(0, 40, 2))):
+        rows = torch.zeros(40, dtype=torch.bool)
+        rows[picked] = True
+        with torch.no_grad():
+            out = rows_forward(net, x, rows)
+            assert out.shape == (len(picked), 4)
+            assert torch.allclose(out, net(x[rows]), rtol=0.0, atol=1e-6)
+
+
+def test_evaluation_acts_on_live_rows_only_with_the_same_results() -> None:
+    """A row-wise checkpoint actor gets only the live rows once episodes end (finished rows
+    get a zero action the env ignores), and the protocol's trials come out the same."""
+    torch.manual_seed(0)
+    actor = make_actor(hidden=(32, 32))
+    with torch.no_grad():  # drive ahead at nearly full command: episodes end at many steps
+        last = actor.module[0][-1]
+        last.weight.mul_(0.2)
+        last.bias.fill_(2.0)
+    actor = mirror_actor(actor, "obstacle_free")
+    settings = EvalSettings(trials=24, env=EnvConfig(max_steps=300))
+    seen: list[int] = []
+    actor.register_forward_pre_hook(lambda mod, args: seen.append(args[0].batch_size[0]))
+    actor.rowwise = False
+    whole = run_protocol("obstacles", actor, settings).trials
+    assert set(seen) == {24}
+    assert len(set(whole["steps"].tolist())) > 3  # the episodes end at different steps
+    seen.clear()
+    actor.rowwise = True
+    live = run_protocol("obstacles", actor, settings).trials
+    assert min(seen) == 16 and 16 < sorted(set(seen))[1] < 24  # live rows, padded to 16
+    assert list(whole["outcome"]) == list(live["outcome"])
+    for key in ("steps", "average_speed", "return", "min_clearance"):
+        assert np.allclose(np.asarray(whole[key]), np.asarray(live[key]), atol=1e-5), key

@@ -21,6 +21,7 @@ from deepsea_rl.config import EnvConfig
 from deepsea_rl.env import EVENTS, REWARD_TERMS, MiningEnv
 from deepsea_rl.evaluation.settings import EvalSettings, EvaluationError
 from deepsea_rl.scenarios import Layout
+from deepsea_rl.td3_parts import MIN_FORWARD_ROWS
 
 __all__ = ["StepHook", "run_episodes", "rollout", "chunked_rollout", "run_until_done"]
 
@@ -129,13 +130,37 @@ def _policy_error(policy: nn.Module, problem: str) -> EvaluationError:
     return EvaluationError(f"policy {name!r} {problem}")
 
 
+def _act(policy: nn.Module, td: TensorDictBase, alive: torch.Tensor) -> TensorDictBase:
+    """``policy(td)``; for a policy marked ``rowwise`` (each row's action depends on that row's
+    observation only: the checkpoint actors of :mod:`deepsea_rl.policies`) on a CPU batch, the
+    policy runs on the live rows only (at least :data:`~deepsea_rl.td3_parts.MIN_FORWARD_ROWS`,
+    see :func:`~deepsea_rl.td3_parts.rows_forward`: the same numbers as on the whole batch) and
+    the finished rows, which the env no longer steps, get a zero action."""
+    n = alive.shape[0]
+    if not getattr(policy, "rowwise", False) or alive.device.type != "cpu" or n < MIN_FORWARD_ROWS:
+        return policy(td)
+    m = int(alive.sum())
+    if m == n:
+        return policy(td)
+    keep = alive
+    if m < MIN_FORWARD_ROWS:
+        keep = alive.clone()
+        keep[:MIN_FORWARD_ROWS] = True
+    sub = policy(td.select(*policy.in_keys)[keep])
+    part = sub.get("action")
+    action = torch.zeros((n, *part.shape[1:]), dtype=part.dtype, device=part.device)
+    action[keep] = part
+    td.set("action", action)
+    return td
+
+
 def _checked_action(
     policy: nn.Module, td: TensorDictBase, alive: torch.Tensor, t: int
 ) -> tuple[TensorDictBase, torch.Tensor]:
     """The policy's action for step ``t``, checked (shape, finite) and clipped to [-1, 1]."""
     n = alive.shape[0]
     try:
-        out = policy(td)
+        out = _act(policy, td, alive)
     except Exception as exc:  # e.g. an export traced for one fixed batch size
         detail = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
         raise _policy_error(
