@@ -1,0 +1,100 @@
+"""Evaluate a checkpoint's deployed actor changed at deployment in one of two ways (probes).
+
+    python docs/experiments/deploy_variant_posthoc.py swap CHECKPOINT OUT_DIR
+    python docs/experiments/deploy_variant_posthoc.py bend CHECKPOINT OUT_DIR --bearing 0.3 0.6
+
+``swap``: the front and rear track of a side are interchangeable in the model
+(``deepsea_rl.td3_parts.swap_tracks_observation``), so ``π'(s) = (π(s) + T π(T s)) / 2``
+(``T``: swap the two tracks of each side, in the observation's slips and in the action) is
+as valid a controller as ``π``, and it drives both tracks of a side alike. The checkpoint's
+deployed actor (its ``train.deploy_mirror`` included) is wrapped that way.
+
+``bend`` (a checkpoint deployed with ``deploy_mirror=obstacle_free``): the mirror mean is
+faded out as the bearing to the target grows, ``π' = f + w (π - f)`` with
+``w = clip((hi - |φ_RT|) / (hi - lo), 0, 1)`` (``--bearing lo hi``, rad; ``φ_RT`` as observed),
+so the actor turns as ``f`` in sharp bends and keeps the mirror on straight stretches.
+
+Every ``evaluate.py`` protocol then runs on it (500 trials, seed 0, no figures or rollouts)
+into ``OUT_DIR``. Neither is adopted (docs/experiments.md, "Where the path speed goes" and
+"Fading the mirror out in bends").
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from deepsea_rl.evaluation.run import run_evaluation
+from deepsea_rl.policies import load_policy
+from deepsea_rl.td3_parts import ObstacleFreeMirror, swap_tracks_action, swap_tracks_observation
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+class TrackSwapMean(nn.Module):
+    """``x -> (net(x) + T net(T x)) / 2`` with ``T`` the front/rear track swap."""
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return 0.5 * (self.net(x) + swap_tracks_action(self.net(swap_tracks_observation(x))))
+
+
+class BendGate(nn.Module):
+    """``f + w (mirror(f) - f)``, ``w`` falling from 1 to 0 as ``|φ_RT|`` goes ``lo -> hi``."""
+
+    def __init__(self, mirrored: ObstacleFreeMirror, lo: float, hi: float) -> None:
+        super().__init__()
+        if not 0.0 <= lo < hi:
+            raise SystemExit(f"--bearing needs 0 <= lo < hi (rad), got {lo}, {hi}")
+        self.mirrored, self.lo, self.hi = mirrored, lo, hi
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        a_m, a_f = self.mirrored(x), self.mirrored.net(x)
+        phi = (x[..., 2:3] * math.pi).abs()  # the observation holds phi_RT / pi
+        w = ((self.hi - phi) / (self.hi - self.lo)).clamp(0.0, 1.0)
+        return a_f + w * (a_m - a_f)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("variant", choices=("swap", "bend"))
+    p.add_argument("checkpoint", type=Path)
+    p.add_argument("out", type=Path)
+    p.add_argument("--bearing", type=float, nargs=2, default=(0.3, 0.6), metavar=("LO", "HI"))
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    policy = load_policy({"name": "checkpoint", "path": str(args.checkpoint)})
+    inner = next(m for m in policy.modules() if isinstance(m, TensorDictModule))
+    if args.variant == "swap":
+        inner.module = TrackSwapMean(inner.module)
+    else:
+        seq = inner.module
+        if not (isinstance(seq, nn.Sequential) and isinstance(seq[0], ObstacleFreeMirror)):
+            raise SystemExit(f"{args.checkpoint}: bend needs an actor deployed as obstacle_free")
+        seq[0] = BendGate(seq[0], *args.bearing)
+    cfg = OmegaConf.to_container(OmegaConf.load(ROOT / "conf" / "evaluate.yaml"), resolve=False)
+    for key in ("defaults", "hydra"):
+        cfg.pop(key, None)
+    cfg.update(
+        checkpoint=str(args.checkpoint),
+        trials=500,
+        seed=0,
+        progress=False,
+        figures=False,
+        save_rollouts=False,
+    )
+    run_evaluation(cfg, args.out, policy=policy)
+    print(f"{args.out}: done")
+
+
+if __name__ == "__main__":
+    main()
