@@ -38,7 +38,9 @@ mirror_augment: 0.0
 # [R] which sampled rows may be mirrored: all, or obstacle_free (only where no obstacle is detected:
 # a symmetric critic gives the actor no gradient to pick a side at an obstacle dead ahead)
 mirror_augment_scope: all
-# [R] the same with the front and rear track of each side swapped (also an exact symmetry)
+# [R] the same with the front and rear track of each side swapped (also an exact symmetry).
+# 0.5, 6 seeds: more precise paths (s_path 0.27 vs 0.34 m), no faster on average (0.751 vs
+# 0.762 m/s), obstacles 96.3 vs 97.7 %; not adopted (docs/experiments.md)
 track_swap_augment: 0.0
 # pipeline [R]
 num_envs: 64  # parallel envs of the batched MiningEnv (env.num_envs follows this value)
