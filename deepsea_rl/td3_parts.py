@@ -27,6 +27,7 @@ __all__ = [
     "mirror_observation",
     "mirror_pair",
     "no_obstacle_detected",
+    "padded_rows",
     "rows_forward",
     "swap_tracks_action",
     "swap_tracks_observation",
@@ -159,12 +160,19 @@ def rows_forward(net: nn.Module, x: torch.Tensor, rows: torch.Tensor) -> torch.T
     small selection is padded with other rows of ``x`` and the padding dropped again: the
     selected rows then get the same numbers as inside one large batch. ``rows``: bool ``[N]``.
     """
-    n = x.shape[0]
-    if int(rows.sum()) >= min(MIN_FORWARD_ROWS, n):
-        return net(x[rows])
-    keep = rows.clone()
-    keep[: min(MIN_FORWARD_ROWS, n)] = True
+    keep = padded_rows(rows)
     return net(x[keep])[rows[keep]]
+
+
+def padded_rows(rows: torch.Tensor) -> torch.Tensor:
+    """``rows`` (bool ``[N]``), or where it selects fewer than ``min(MIN_FORWARD_ROWS, N)``
+    rows, ``rows`` with the first :data:`MIN_FORWARD_ROWS` rows added."""
+    n = rows.shape[0]
+    if int(rows.sum()) >= min(MIN_FORWARD_ROWS, n):
+        return rows
+    keep = rows.clone()
+    keep[:MIN_FORWARD_ROWS] = True
+    return keep
 
 
 class ObstacleFreeMirror(nn.Module):
@@ -184,9 +192,9 @@ class ObstacleFreeMirror(nn.Module):
         self.subset_rows = True
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        stacked = not self.subset_rows or torch.is_grad_enabled() or x.device.type != "cpu"
-        stacked = stacked or x.numel() == 0
-        if stacked or torch.compiler.is_compiling() or x.numel() < MIN_FORWARD_ROWS * x.shape[-1]:
+        acting = self.subset_rows and x.device.type == "cpu" and not torch.is_grad_enabled()
+        small = x.numel() < MIN_FORWARD_ROWS * x.shape[-1]
+        if not acting or small or torch.compiler.is_compiling():
             return self.combine(x, self.net(mirror_pair(x)))
         # acting on CPU (collection, validation, evaluation): the mirrored half only on the rows
         # that use it; the same numbers as the stacked call (rows_forward), less work at obstacles

@@ -21,7 +21,7 @@ from deepsea_rl.config import EnvConfig
 from deepsea_rl.env import EVENTS, REWARD_TERMS, MiningEnv
 from deepsea_rl.evaluation.settings import EvalSettings, EvaluationError
 from deepsea_rl.scenarios import Layout
-from deepsea_rl.td3_parts import MIN_FORWARD_ROWS
+from deepsea_rl.td3_parts import MIN_FORWARD_ROWS, padded_rows
 
 __all__ = ["StepHook", "run_episodes", "rollout", "chunked_rollout", "run_until_done"]
 
@@ -139,13 +139,9 @@ def _act(policy: nn.Module, td: TensorDictBase, alive: torch.Tensor) -> TensorDi
     n = alive.shape[0]
     if not getattr(policy, "rowwise", False) or alive.device.type != "cpu" or n < MIN_FORWARD_ROWS:
         return policy(td)
-    m = int(alive.sum())
-    if m == n:
+    if bool(alive.all()):
         return policy(td)
-    keep = alive
-    if m < MIN_FORWARD_ROWS:
-        keep = alive.clone()
-        keep[:MIN_FORWARD_ROWS] = True
+    keep = padded_rows(alive)
     sub = policy(td.select(*policy.in_keys)[keep])
     part = sub.get("action")
     action = torch.zeros((n, *part.shape[1:]), dtype=part.dtype, device=part.device)
