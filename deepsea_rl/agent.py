@@ -249,6 +249,12 @@ class ExponentialGaussianModule(AdditiveGaussianModule):
     ``t`` counts environment steps (frames) and advances with :meth:`step`; it is a buffer,
     so it is saved with ``state_dict``. Noise is only added under the RANDOM exploration
     type (the collector's default) and actions are projected back into the spec's box.
+
+    ``env_scales=(lo, hi)`` with ``num_envs=N`` gives each of the ``N`` batched envs its own
+    noise level, ``σ_i(t) = σ(t) · (lo + (hi − lo) · i / (N − 1))`` for env ``i`` (fixed for the
+    run; episodes are drawn alike in every env, so this equals FastTD3's per-env levels redrawn
+    at each reset in distribution, without a reset hook). Actions must then come in batches of
+    ``[N, action_dim]``, as the collector sends them.
     """
 
     def __init__(
@@ -260,6 +266,8 @@ class ExponentialGaussianModule(AdditiveGaussianModule):
         sigma_min: float = 0.0,
         *,
         action_key: str = "action",
+        env_scales: Sequence[float] | None = None,
+        num_envs: int = 0,
     ) -> None:
         bad = sigma_init < 0 or not 0.0 < decay_base <= 1.0 or decay_every <= 0
         if bad or not 0.0 <= sigma_min < float("inf"):
@@ -272,6 +280,11 @@ class ExponentialGaussianModule(AdditiveGaussianModule):
         self.decay_every = float(decay_every)
         self.sigma_min = float(sigma_min)
         self.register_buffer("env_steps", torch.zeros((), dtype=torch.int64))
+        scale = None  # a None buffer stays out of state_dict: older checkpoints still load
+        if env_scales is not None:
+            lo, hi = _check_env_scales(env_scales, num_envs)
+            scale = torch.linspace(lo, hi, num_envs).unsqueeze(-1)
+        self.register_buffer("env_scale", scale)
 
     def step(self, frames: int = 1) -> None:
         """Advance the schedule by ``frames`` environment steps (no host sync)."""
@@ -288,6 +301,33 @@ class ExponentialGaussianModule(AdditiveGaussianModule):
         sigma = self.sigma_init.to(torch.float64) * torch.pow(self.decay_base, exponent)
         self.sigma.copy_(sigma.clamp_min(self.sigma_min))
 
+    def _add_noise(self, action: torch.Tensor) -> torch.Tensor:
+        if self.env_scale is None:
+            return super()._add_noise(action)
+        n = self.env_scale.shape[0]
+        if action.ndim != 2 or action.shape[0] != n:
+            raise ValueError(
+                f"per-env exploration noise (algo.exploration_env_scales) is set up for {n} "
+                f"envs and needs actions of shape [{n}, action_dim], got {tuple(action.shape)}"
+            )
+        noise = torch.normal(mean=self.mean.expand(action.shape), std=self.std.expand(action.shape))
+        action = action + noise.to(action.device) * (self.sigma * self.env_scale)
+        return self.spec[self.action_key].project(action)
+
+
+def _check_env_scales(env_scales: Sequence[float], num_envs: int) -> tuple[float, float]:
+    """``(lo, hi)`` of ``algo.exploration_env_scales`` if valid, else a ValueError naming it."""
+    ok = isinstance(env_scales, (list, tuple)) and len(env_scales) == 2
+    ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in env_scales)
+    if not ok or not 0 <= env_scales[0] <= env_scales[1] < float("inf"):
+        raise ValueError(
+            "algo.exploration_env_scales must be null or [lo, hi] with 0 <= lo <= hi, "
+            f"got {env_scales!r}"
+        )
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 2:
+        raise ValueError(f"per-env exploration noise needs num_envs >= 2, got {num_envs!r}")
+    return float(env_scales[0]), float(env_scales[1])
+
 
 def make_exploration_policy(
     actor: TensorDictModule,
@@ -298,14 +338,20 @@ def make_exploration_policy(
     action_low: float = -1.0,
     action_high: float = 1.0,
     sigma_min: float = 0.0,
+    env_scales: Sequence[float] | None = None,
+    num_envs: int = 0,
 ) -> TensorDictSequential:
     """``actor`` followed by :class:`ExponentialGaussianModule` (index 1 of the result).
 
     The noise module is ``policy[1]`` (``training.Components.exploration`` keeps it by name);
     call its ``step(frames)`` once per collector batch with the batch's number of env frames.
+    ``env_scales`` / ``num_envs``: per-env noise levels (see the module).
     """
     spec = make_action_spec(action_dim, action_low, action_high)
-    noise = ExponentialGaussianModule(spec, sigma_init, decay_base, decay_every, sigma_min)
+    noise = ExponentialGaussianModule(
+        spec, sigma_init, decay_base, decay_every, sigma_min,
+        env_scales=env_scales, num_envs=num_envs,
+    )  # fmt: skip
     return TensorDictSequential(actor, noise)
 
 

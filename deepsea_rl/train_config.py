@@ -128,6 +128,7 @@ class AlgoConfig:
     # optional keys (defaults: what a config without them has always meant)
     name: str = "td3"
     exploration_sigma_min: float = 0.0
+    exploration_env_scales: tuple[float, float] | None = None
     loss_function: str = "l2"
     critic_layer_norm: bool = False
     actor_tie_sides: bool = False
@@ -220,6 +221,19 @@ class AlgoConfig:
                 _is_num(p) and 0 <= p <= 1,
                 f"algo.{key} must be a probability in [0, 1], got {p!r}",
             )
+        scales = self.exploration_env_scales
+        _need(
+            scales is None
+            or (
+                isinstance(scales, (list, tuple))
+                and len(scales) == 2
+                and all(_is_num(x) for x in scales)
+                and 0 <= scales[0] <= scales[1] < math.inf
+                and self.num_envs >= 2
+            ),
+            "algo.exploration_env_scales must be null or [lo, hi] with 0 <= lo <= hi (and "
+            f"algo.num_envs >= 2), got {scales!r}",
+        )
         _need(
             self.mirror_augment_scope in MIRROR_SCOPES,
             "algo.mirror_augment_scope must be all or obstacle_free, got "
@@ -301,6 +315,9 @@ class AlgoConfig:
         put(self, "actor_hidden", tuple(int(x) for x in self.actor_hidden))
         put(self, "critic_hidden", tuple(int(x) for x in self.critic_hidden))
         put(self, "device", str(self.device))
+        if self.exploration_env_scales is not None:
+            scales = tuple(float(x) for x in self.exploration_env_scales)
+            put(self, "exploration_env_scales", scales)
         if isinstance(self.compile, Mapping):
             put(self, "compile", dict(self.compile))
 

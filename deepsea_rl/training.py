@@ -213,6 +213,8 @@ def _make_learner(algo: AlgoConfig, device: torch.device) -> tuple[Any, Any, Any
         decay_base=algo.exploration_decay,
         decay_every=algo.exploration_decay_every,
         sigma_min=algo.exploration_sigma_min,
+        env_scales=algo.exploration_env_scales,
+        num_envs=algo.num_envs,
     ).to(device)
     return actor, loss, policy
 

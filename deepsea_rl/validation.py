@@ -1,10 +1,11 @@
 """Validation while training: the deterministic actor on a fixed, held-out set of layouts.
 
-The validation set mixes four groups in **one** :class:`~deepsea_rl.env.MiningEnv` batch:
-ROE and OPE layouts (SPEC §4) and the ``straight`` and ``s_path`` test paths (SPEC §6). Its
-layouts and noise are drawn from generators seeded by a hash of ``("deepsea_rl.validation",
-seed, group)``, a namespace that ``evaluate.py``'s test protocols (``deepsea_rl.evaluation``)
-never use, so picking a checkpoint by validation does not peek at the test set.
+The validation set mixes up to five groups in **one** :class:`~deepsea_rl.env.MiningEnv` batch:
+ROE and OPE layouts (SPEC §4) and the ``straight``, ``s_path`` and ``s_tight`` test paths
+(SPEC §6; ``s_tight`` has 0 rows unless ``train.validation.s_tight`` is set). Its layouts and
+noise are drawn from generators seeded by a hash of ``("deepsea_rl.validation", seed,
+group)``, a namespace that ``evaluate.py``'s test protocols (``deepsea_rl.evaluation``) never
+use, so picking a checkpoint by validation does not peek at the test set.
 
 Per group the run reports ``success``, ``collision``, ``timeout`` (rates), ``speed`` (mean
 forward speed, m/s) and, for the paths, ``deviation`` (mean distance to the reference, m).
@@ -14,8 +15,9 @@ The checkpoint score (``best.pt`` keeps the highest; ties keep the earlier one) 
     score = mean_g success_g  -  mean_{roe, ope} collision_g  +  0.1 * mean_{paths} speed_g
             -  w * mean_{paths} deviation_g
 
-(success in [0, 1] per group, speed in m/s, deviation in m; ``w`` is
-``train.validation.deviation_weight``, 1/m): completion first, collisions count twice as bad
+(success in [0, 1] per group, averaged over the groups that have rows; speed and deviation
+over ``straight`` and ``s_path`` only, so ``s_tight`` counts through its success alone; ``w``
+is ``train.validation.deviation_weight``, 1/m): completion first, collisions count twice as bad
 as a timeout, and between equally successful actors the faster one (and, with ``w > 0``, the
 more precise one) wins.
 """
@@ -47,8 +49,9 @@ __all__ = [
 ]
 
 #: Validation groups, in batch order.
-GROUPS = ("roe", "ope", "straight", "s_path")
+GROUPS = ("roe", "ope", "straight", "s_path", "s_tight")
 OBSTACLE_GROUPS = ("roe", "ope")
+#: Path groups whose speed and deviation enter the score.
 PATH_GROUPS = ("straight", "s_path")
 
 
@@ -60,6 +63,7 @@ class ValidationSettings:
     ope: int = 384
     straight: int = 16
     s_path: int = 16
+    s_tight: int = 0
     seed: int = 1000003
     deviation_weight: float = 0.0  # w of the score, per m of mean path deviation
 

@@ -257,6 +257,43 @@ def test_exploration_floor_holds_sigma_once_the_decay_passes_it():
         make_exploration_policy(make_actor(hidden=(8,)), sigma_min=-0.1)
 
 
+def _noise_of(policy, obs: TensorDict, seed: int) -> torch.Tensor:
+    """The noise a RANDOM-mode exploration policy adds (before clipping: sigma keeps it inside)."""
+    torch.manual_seed(seed)
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        return policy(obs.clone())["action"] - policy[0](obs.clone())["action"]
+
+
+def test_per_env_noise_scales_each_env_by_its_level():
+    """env_scales (lo, hi): env i's noise is the shared draw times lo + (hi - lo) i / (N - 1)."""
+    actor = make_actor(OBS, ACT, HID)
+    torch.nn.init.zeros_(actor.module[0][-1].weight)  # action 0 everywhere: no clipping
+    torch.nn.init.zeros_(actor.module[0][-1].bias)
+    obs = TensorDict({"observation": torch.rand(5, OBS)}, [5])
+    plain = make_exploration_policy(actor, sigma_init=0.01)
+    spread = make_exploration_policy(actor, sigma_init=0.01, env_scales=(1.0, 3.0), num_envs=5)
+    a, b = _noise_of(plain, obs, 7), _noise_of(spread, obs, 7)
+    scale = torch.tensor([1.0, 1.5, 2.0, 2.5, 3.0]).unsqueeze(-1)
+    assert torch.allclose(b, a * scale, atol=1e-6)
+    assert not torch.equal(a, b)
+
+
+def test_per_env_noise_off_is_the_plain_module_and_bad_scales_are_named():
+    """Without env_scales the noise is unchanged; bad scales and batch shapes raise, naming them."""
+    actor = make_actor(OBS, ACT, HID)
+    obs = TensorDict({"observation": torch.rand(4, OBS)}, [4])
+    a = _noise_of(make_exploration_policy(actor, sigma_init=0.1), obs, 3)
+    b = _noise_of(make_exploration_policy(actor, sigma_init=0.1, env_scales=None), obs, 3)
+    assert torch.equal(a, b)
+    with pytest.raises(ValueError, match=r"exploration_env_scales .* got \(2.0, 1.0\)"):
+        make_exploration_policy(actor, env_scales=(2.0, 1.0), num_envs=4)
+    with pytest.raises(ValueError, match="num_envs >= 2, got 1"):
+        make_exploration_policy(actor, env_scales=(1.0, 2.0), num_envs=1)
+    spread = make_exploration_policy(actor, env_scales=(1.0, 2.0), num_envs=3)
+    with pytest.raises(ValueError, match=r"set up for 3 envs .* got \(4, 4\)"):
+        _noise_of(spread, obs, 0)
+
+
 def test_mirror_observation_by_hand():
     """Angles and A_ω negated, sides swapped; φ_RO kept when no obstacle is detected."""
     from deepsea_rl.td3_parts import mirror_action, mirror_observation

@@ -165,6 +165,16 @@ def test_unknown_and_missing_keys_are_named():
             {"mirror_augment_scope": "left"},
             "algo.mirror_augment_scope must be all or obstacle_free, got 'left'",
         ),
+        (
+            "algo",
+            {"exploration_env_scales": [0.5]},
+            "algo.exploration_env_scales must be null or [lo, hi] with 0 <= lo <= hi",
+        ),
+        (
+            "train",
+            {"validation": {"s_tight": -2}},
+            "train.validation.s_tight must be an integer >= 0, got -2",
+        ),
         ("algo", {"compile": "yes"}, "algo.compile must be true, false or a mapping"),
         ("algo", {"exploration_decay": "x"}, "algo.exploration_decay must be a number, got 'x'"),
         ("train", {"frames": 0}, "train.frames must be null or >= 1, got 0"),

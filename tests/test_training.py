@@ -116,6 +116,14 @@ def test_same_seed_same_numbers(base_run, tmp_path):
     assert _numbers(tmp_path / "other") != _numbers(run_dir)
 
 
+def test_per_env_noise_trains_and_changes_only_the_exploration(base_run, tmp_path):
+    """algo.exploration_env_scales: the run trains, and its numbers differ from the base run's."""
+    _, run_dir = base_run
+    summary = train(_cfg("algo.exploration_env_scales=[1.0,4.0]"), run_dir=tmp_path / "spread")
+    assert summary["frames"] == 320
+    assert _numbers(tmp_path / "spread") != _numbers(run_dir)
+
+
 def test_sigterm_checkpoints_and_stops(tmp_path):
     """SIGTERM during training writes checkpoints/last.pt and stops the run cleanly."""
     timer = threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGTERM))

@@ -82,6 +82,34 @@ def test_score_formula_by_hand():
     assert validation_score(m, 0.1) == pytest.approx(expected - 0.1 * (0.2 + 0.6) / 2)
 
 
+def test_s_tight_counts_through_its_success_only():
+    """An s_tight group joins the success mean; its speed and deviation stay out of the score."""
+    m = {
+        "roe/success": 1.0,
+        "roe/collision": 0.0,
+        "straight/success": 1.0,
+        "straight/speed": 0.8,
+        "straight/deviation": 0.2,
+        "s_tight/success": 0.5,
+        "s_tight/speed": 0.1,
+        "s_tight/deviation": 9.0,
+    }
+    expected = (1.0 + 1.0 + 0.5) / 3 - 0.0 + 0.1 * 0.8 - 0.1 * 0.2
+    assert validation_score(m, 0.1) == pytest.approx(expected)
+
+
+def test_s_tight_rows_come_last_and_leave_the_other_groups_unchanged():
+    """train.validation.s_tight adds rows after s_path; the other groups' layouts are the same."""
+    base = _small_set()
+    tight = build_validation_set({**SMALL, "s_tight": 2}, EnvConfig())
+    assert (tight.groups["s_tight"].start, tight.groups["s_tight"].stop) == (10, 12)
+    assert "s_tight" not in base.groups
+    assert torch.equal(tight.layout.start[:10], base.layout.start)
+    assert torch.equal(tight.layout.obstacles[:6], base.layout.obstacles[:6])
+    assert tight.layout.num_waypoints[10:].tolist() == [int(tight.layout.num_waypoints[10])] * 2
+    assert "s_tight" in tight.references
+
+
 def test_full_speed_policy_metrics_on_the_straight_path():
     """Full command everywhere: no collision, top speed, each trial either reaches or times out."""
     v = build_validation_set({"roe": 0, "ope": 0, "straight": 4, "s_path": 0}, EnvConfig())

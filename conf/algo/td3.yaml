@@ -17,6 +17,9 @@ exploration_sigma: 0.1  # [T4] sigma2; decays as sigma2 * decay^(t / decay_every
 exploration_decay: 0.9  # [T4]
 exploration_decay_every: 5000  # [T4] env frames
 exploration_sigma_min: 0.05  # [D] floor of the decayed sigma (Table 4: none, below 0.01 after ~110 k frames)
+# [R] per-env noise levels (FastTD3-style): null = every env gets sigma; [lo, hi] = env i of N gets
+# sigma * (lo + (hi - lo) * i / (N - 1)), fixed for the run
+exploration_env_scales: null
 policy_delay: 2  # [T4] actor + target update every 2nd critic update
 nstep: 5  # [T4] n of the n-step (DMSU) target; the paper compares 1..6, 5 is its best
 loss_function: l2  # critic loss (l2 = MSE, smooth_l1, l1)

@@ -196,6 +196,13 @@ def main() -> None:
     )
     ap.add_argument("--online-only", action="store_true", help="only the online snapshots")
     ap.add_argument(
+        "--rules",
+        nargs="*",
+        choices=list(RULES),
+        default=list(RULES),
+        help="evaluate only these rules' picks (default: every rule)",
+    )
+    ap.add_argument(
         "--deploy-mirror",
         choices=["false", "true", "obstacle_free"],
         default=None,
@@ -230,6 +237,8 @@ def main() -> None:
         )
         all_rows += rows
         for r in pick(rows, pools):
+            if r["rule"] not in args.rules:
+                continue
             m = evaluate(run, r["frames"], r["actor"], args.out, args.trials, args.deploy_mirror)
             res = {"run": run.name, "pool": r["pool"], "rule": r["rule"], "actor": r["actor"]}
             res |= {"frames": r["frames"], "val_score": round(r["score"], 4)}
