@@ -305,6 +305,10 @@ class EnvConfig:
     # [R] a path's target also moves on once the robot has passed it (LOS switching), not only
     # within L/2 of it (SPEC §6). False = SPEC literal: a missed waypoint must be circled back to.
     waypoint_pass_switch: bool = True
+    # [R] observe a path's target distance D_RT as the distance to the goal along the path (to
+    # the next waypoint plus the path beyond it), not to the next waypoint (SPEC §2.2 literal:
+    # False). Single-target layouts (training, obstacles, multidir) are unaffected.
+    path_goal_distance: bool = False
     robot: RobotParams = field(default_factory=RobotParams)
     soil: SoilParams = field(default_factory=SoilParams)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
@@ -329,6 +333,7 @@ class EnvConfig:
         _check_positive(self, "detection_radius")
         _check_bool(self, "timeout_is_terminal")
         _check_bool(self, "waypoint_pass_switch")
+        _check_bool(self, "path_goal_distance")
         self.robot = _from_mapping(RobotParams, self.robot, "robot")
         self.soil = _from_mapping(SoilParams, self.soil, "soil")
         self.noise = _from_mapping(NoiseConfig, self.noise, "noise")

@@ -70,6 +70,7 @@ class StepConstants:
     timeout_is_terminal: bool
     waypoint_pass_switch: bool = True
     nearest_by_true_distance: bool = False  # NoiseConfig switch (SPEC §2.1 literal: False)
+    path_goal_distance: bool = False  # EnvConfig switch (SPEC §2.2 literal: False)
 
     @classmethod
     def from_config(cls, cfg: EnvConfig, physics: PhysicsConstants) -> StepConstants:
@@ -84,6 +85,7 @@ class StepConstants:
             timeout_is_terminal=cfg.timeout_is_terminal,
             waypoint_pass_switch=cfg.waypoint_pass_switch,
             nearest_by_true_distance=cfg.noise.nearest_by_true_distance,
+            path_goal_distance=cfg.path_goal_distance,
         )
 
 
@@ -103,6 +105,18 @@ def true_geometry(
     return d_rt, phi_rt, d_ro
 
 
+def path_length_after(
+    waypoints: torch.Tensor, num_waypoints: torch.Tensor, waypoint: torch.Tensor
+) -> torch.Tensor:
+    """[B] length (m) of the path beyond the current waypoint ``waypoint``: the sum of the
+    segments ``w_k -> w_{k+1}`` from it to the last of the ``num_waypoints`` waypoints (0 for
+    the last waypoint, hence always 0 for a single-target layout)."""
+    seg = (waypoints[:, 1:] - waypoints[:, :-1]).norm(dim=-1)  # [B, P - 1]
+    idx = torch.arange(seg.shape[1], device=seg.device)
+    used = (idx >= waypoint.unsqueeze(-1)) & (idx < (num_waypoints - 1).unsqueeze(-1))
+    return torch.where(used, seg, 0.0).sum(dim=-1)
+
+
 def observe(
     robot: RobotState,
     acc_x: torch.Tensor,
@@ -112,8 +126,14 @@ def observe(
     mask: torch.Tensor,
     noise: torch.Tensor | None,
     c: StepConstants,
+    path_after: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Eq. 9 observation [B, 12] from noisy coordinates (``noise`` [B, 4 + 2 N] or None)."""
+    """Eq. 9 observation [B, 12] from noisy coordinates (``noise`` [B, 4 + 2 N] or None).
+
+    ``path_after`` [B] (m, with ``c.path_goal_distance``): added to the observed ``D_RT``, so
+    a path's target distance is the distance to the goal along the path
+    (:func:`path_length_after`), not to the next waypoint.
+    """
     pos = torch.stack((robot.x, robot.y), dim=-1)
     obs_xy = obstacles[..., :2]
     if noise is not None:
@@ -121,6 +141,8 @@ def observe(
         target = target + noise[:, 2:4]
         obs_xy = obs_xy + noise[:, 4:].reshape(obs_xy.shape)
     d_rt, phi_rt = relative_bearing(pos, robot.heading, target)
+    if path_after is not None:
+        d_rt = d_rt + path_after
     if noise is not None and c.nearest_by_true_distance and obs_xy.shape[-2] > 0:
         d_ro, phi_ro = _observe_true_nearest(robot, pos, obstacles, obs_xy, mask, c)
     else:
@@ -237,7 +259,8 @@ def transition(
         reached = reached | passed_waypoint(new.x, new.y, waypoints, waypoint)
     reached = reached & ~final & ~timeout
     waypoint = waypoint + reached.long()
-    obs = observe(new, acc_x, acc_w, waypoints[rows, waypoint], obstacles, mask, noise, c)
+    after = path_length_after(waypoints, num_waypoints, waypoint) if c.path_goal_distance else None
+    obs = observe(new, acc_x, acc_w, waypoints[rows, waypoint], obstacles, mask, noise, c, after)
     return new, out, d_rt, d_ro, waypoint, steps, obs
 
 
@@ -476,7 +499,15 @@ class MiningEnv(EnvBase):
             self._layout.obstacle_mask,
             self._draw_sensor_noise(),
             self._constants,
+            self._path_after(),
         )
+
+    def _path_after(self) -> torch.Tensor | None:
+        """:func:`path_length_after` of the current waypoints with ``path_goal_distance``."""
+        if not self._constants.path_goal_distance:
+            return None
+        lay = self._layout
+        return path_length_after(lay.waypoints, lay.num_waypoints, self._waypoint)
 
     def _true_geometry(self, robot: RobotState) -> tuple[torch.Tensor, ...]:
         """True (D_RT, φ_RT, D_RO) to the current target and nearest obstacle."""

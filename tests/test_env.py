@@ -244,6 +244,28 @@ def test_missed_waypoint_switches_once_passed(switch):
         assert set(idx) == {0}
 
 
+def test_path_length_after_by_hand():
+    """The path beyond waypoint k: the segments from w_k to the last used waypoint (m)."""
+    from deepsea_rl.env import path_length_after
+
+    wp = torch.tensor([[[10.0, 0.0], [20.0, 0.0], [20.0, 10.0]]]).expand(2, -1, -1)
+    used = torch.tensor([3, 2])  # the second row uses two waypoints (the third is padding)
+    after = [path_length_after(wp, used, torch.tensor([k, k])).tolist() for k in (0, 1, 2)]
+    assert after == [[20.0, 10.0], [10.0, 0.0], [0.0, 0.0]]
+
+
+def test_path_goal_distance_observes_the_distance_along_the_path():
+    """env.path_goal_distance: D_RT = 4 m to w_0 + 36 m beyond it; one target: unchanged."""
+    on = fixed_env(layout([[4.0, 0.0], [40.0, 0.0]]), path_goal_distance=True).reset()
+    off = fixed_env(layout([[4.0, 0.0], [40.0, 0.0]])).reset()
+    assert on["observation"][0, 0].item() == pytest.approx(40.0 / 50.0 - 1.0)
+    assert off["observation"][0, 0].item() == pytest.approx(4.0 / 50.0 - 1.0)
+    single = layout([[30.0, 5.0]])
+    a = drive(fixed_env(single, path_goal_distance=True), steps=5)
+    b = drive(fixed_env(single), steps=5)
+    assert all(torch.equal(x["observation"], y["observation"]) for x, y in zip(a, b, strict=True))
+
+
 def test_partial_reset_only_touches_masked_envs():
     """A partial reset re-draws masked episodes and leaves the others exactly as they were."""
     env = make_env("dte", num_envs=4, seed=5)
