@@ -18,9 +18,9 @@ exploration_decay: 0.9  # [T4]
 exploration_decay_every: 5000  # [T4] env frames
 exploration_sigma_min: 0.05  # [D] floor of the decayed sigma (Table 4: none, below 0.01 after ~110 k frames)
 # [R] per-env noise levels (FastTD3-style): null = every env gets sigma; [lo, hi] = env i of N gets
-# sigma * (lo + (hi - lo) * i / (N - 1)), fixed for the run. Seeds 7 and 6 (docs/experiments.md):
-# [0.2, 6] faster on both (+0.10 / +0.03 m/s straight), less safe on both; [0.5, 3] as safe,
-# faster on one seed (8 of 9 targets), slower on the other; not the default yet
+# sigma * (lo + (hi - lo) * i / (N - 1)), fixed for the run (docs/experiments.md). [0.2, 6],
+# seeds 7, 6: faster on both (+0.10 / +0.03 m/s straight), less safe on both; [0.5, 3], seeds
+# 7, 6, 3, 4: targets met 5.5 (default: 5.5), slower (0.711 vs 0.736 m/s), obstacles 96.0 vs 97.2 %
 exploration_env_scales: null
 policy_delay: 2  # [T4] actor + target update every 2nd critic update
 nstep: 5  # [T4] n of the n-step (DMSU) target; the paper compares 1..6, 5 is its best
