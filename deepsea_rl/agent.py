@@ -42,7 +42,7 @@ from deepsea_rl.td3_parts import (
     ScaledTanh,
     TieSides,
 )
-from deepsea_rl.train_config import MIRROR_MODES, is_mirror_mode
+from deepsea_rl.train_config import MIRROR_MODES, check_env_scales, is_mirror_mode
 
 #: Old name of :class:`~deepsea_rl.td3_parts.ScaledTanh` (full-pickle actors refer to it).
 _ScaledTanh = ScaledTanh
@@ -282,7 +282,7 @@ class ExponentialGaussianModule(AdditiveGaussianModule):
         self.register_buffer("env_steps", torch.zeros((), dtype=torch.int64))
         scale = None  # a None buffer stays out of state_dict: older checkpoints still load
         if env_scales is not None:
-            lo, hi = _check_env_scales(env_scales, num_envs)
+            lo, hi = check_env_scales(env_scales, num_envs)
             scale = torch.linspace(lo, hi, num_envs).unsqueeze(-1)
         self.register_buffer("env_scale", scale)
 
@@ -313,20 +313,6 @@ class ExponentialGaussianModule(AdditiveGaussianModule):
         noise = torch.normal(mean=self.mean.expand(action.shape), std=self.std.expand(action.shape))
         action = action + noise.to(action.device) * (self.sigma * self.env_scale)
         return self.spec[self.action_key].project(action)
-
-
-def _check_env_scales(env_scales: Sequence[float], num_envs: int) -> tuple[float, float]:
-    """``(lo, hi)`` of ``algo.exploration_env_scales`` if valid, else a ValueError naming it."""
-    ok = isinstance(env_scales, (list, tuple)) and len(env_scales) == 2
-    ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in env_scales)
-    if not ok or not 0 <= env_scales[0] <= env_scales[1] < float("inf"):
-        raise ValueError(
-            "algo.exploration_env_scales must be null or [lo, hi] with 0 <= lo <= hi, "
-            f"got {env_scales!r}"
-        )
-    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 2:
-        raise ValueError(f"per-env exploration noise needs num_envs >= 2, got {num_envs!r}")
-    return float(env_scales[0]), float(env_scales[1])
 
 
 def make_exploration_policy(

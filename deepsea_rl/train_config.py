@@ -65,6 +65,22 @@ def _is_num(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
+def check_env_scales(scales: Any, num_envs: Any) -> tuple[float, float]:
+    """``(lo, hi)`` of ``algo.exploration_env_scales`` for ``num_envs`` envs; ValueError naming
+    the bad value (used by :class:`AlgoConfig` and the exploration noise module alike)."""
+    ok = isinstance(scales, (list, tuple)) and len(scales) == 2 and all(map(_is_num, scales))
+    _need(
+        ok and 0 <= scales[0] <= scales[1],
+        f"algo.exploration_env_scales must be null or [lo, hi] with 0 <= lo <= hi, got {scales!r}",
+    )
+    _need(
+        _is_int(num_envs) and num_envs >= 2,
+        "per-env exploration noise (algo.exploration_env_scales) needs algo.num_envs >= 2, "
+        f"got {num_envs!r}",
+    )
+    return float(scales[0]), float(scales[1])
+
+
 def _need(ok: bool, msg: str) -> None:
     if not ok:
         raise ValueError(msg)
@@ -221,19 +237,8 @@ class AlgoConfig:
                 _is_num(p) and 0 <= p <= 1,
                 f"algo.{key} must be a probability in [0, 1], got {p!r}",
             )
-        scales = self.exploration_env_scales
-        _need(
-            scales is None
-            or (
-                isinstance(scales, (list, tuple))
-                and len(scales) == 2
-                and all(_is_num(x) for x in scales)
-                and 0 <= scales[0] <= scales[1] < math.inf
-                and self.num_envs >= 2
-            ),
-            "algo.exploration_env_scales must be null or [lo, hi] with 0 <= lo <= hi (and "
-            f"algo.num_envs >= 2), got {scales!r}",
-        )
+        if self.exploration_env_scales is not None:
+            check_env_scales(self.exploration_env_scales, self.num_envs)
         _need(
             self.mirror_augment_scope in MIRROR_SCOPES,
             "algo.mirror_augment_scope must be all or obstacle_free, got "
