@@ -41,8 +41,14 @@ from deepsea_rl.td3_parts import (
     ObstacleFreeMirror,
     ScaledTanh,
     TieSides,
+    no_obstacle_detected,
 )
-from deepsea_rl.train_config import MIRROR_MODES, check_env_scales, is_mirror_mode
+from deepsea_rl.train_config import (
+    MIRROR_MODES,
+    check_env_scale_scope,
+    check_env_scales,
+    is_mirror_mode,
+)
 
 #: Old name of :class:`~deepsea_rl.td3_parts.ScaledTanh` (full-pickle actors refer to it).
 _ScaledTanh = ScaledTanh
@@ -254,7 +260,9 @@ class ExponentialGaussianModule(AdditiveGaussianModule):
     noise level, ``σ_i(t) = σ(t) · (lo + (hi − lo) · i / (N − 1))`` for env ``i`` (fixed for the
     run; episodes are drawn alike in every env, so this equals FastTD3's per-env levels redrawn
     at each reset in distribution, without a reset hook). Actions must then come in batches of
-    ``[N, action_dim]``, as the collector sends them.
+    ``[N, action_dim]``, as the collector sends them. ``env_scale_scope="obstacle_free"`` applies
+    the levels only to rows whose observation detects no obstacle (SPEC §2.2); rows that see one
+    explore with the plain ``σ(t)``. The module then also reads ``"observation"``.
     """
 
     def __init__(
@@ -268,6 +276,7 @@ class ExponentialGaussianModule(AdditiveGaussianModule):
         action_key: str = "action",
         env_scales: Sequence[float] | None = None,
         num_envs: int = 0,
+        env_scale_scope: str = "all",
     ) -> None:
         bad = sigma_init < 0 or not 0.0 < decay_base <= 1.0 or decay_every <= 0
         if bad or not 0.0 <= sigma_min < float("inf"):
@@ -285,6 +294,19 @@ class ExponentialGaussianModule(AdditiveGaussianModule):
             lo, hi = check_env_scales(env_scales, num_envs)
             scale = torch.linspace(lo, hi, num_envs).unsqueeze(-1)
         self.register_buffer("env_scale", scale)
+        self.env_scale_scope = check_env_scale_scope(env_scale_scope)
+        self._free_rows: torch.Tensor | None = None
+        if env_scales is not None and env_scale_scope == "obstacle_free":
+            self.in_keys = [self.action_key, "observation"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Add the noise (RANDOM exploration only); reads the observation for the scope."""
+        if self.env_scale is not None and self.env_scale_scope == "obstacle_free":
+            self._free_rows = no_obstacle_detected(tensordict.get("observation"))
+        try:
+            return super().forward(tensordict)
+        finally:
+            self._free_rows = None
 
     def step(self, frames: int = 1) -> None:
         """Advance the schedule by ``frames`` environment steps (no host sync)."""
@@ -311,7 +333,10 @@ class ExponentialGaussianModule(AdditiveGaussianModule):
                 f"envs and needs actions of shape [{n}, action_dim], got {tuple(action.shape)}"
             )
         noise = torch.normal(mean=self.mean.expand(action.shape), std=self.std.expand(action.shape))
-        action = action + noise.to(action.device) * (self.sigma * self.env_scale)
+        scale = self.env_scale
+        if self._free_rows is not None:
+            scale = torch.where(self._free_rows, scale, torch.ones_like(scale))
+        action = action + noise.to(action.device) * (self.sigma * scale)
         return self.spec[self.action_key].project(action)
 
 
@@ -326,17 +351,18 @@ def make_exploration_policy(
     sigma_min: float = 0.0,
     env_scales: Sequence[float] | None = None,
     num_envs: int = 0,
+    env_scale_scope: str = "all",
 ) -> TensorDictSequential:
     """``actor`` followed by :class:`ExponentialGaussianModule` (index 1 of the result).
 
     The noise module is ``policy[1]`` (``training.Components.exploration`` keeps it by name);
     call its ``step(frames)`` once per collector batch with the batch's number of env frames.
-    ``env_scales`` / ``num_envs``: per-env noise levels (see the module).
+    ``env_scales`` / ``num_envs`` / ``env_scale_scope``: per-env noise levels (see the module).
     """
     spec = make_action_spec(action_dim, action_low, action_high)
     noise = ExponentialGaussianModule(
         spec, sigma_init, decay_base, decay_every, sigma_min,
-        env_scales=env_scales, num_envs=num_envs,
+        env_scales=env_scales, num_envs=num_envs, env_scale_scope=env_scale_scope,
     )  # fmt: skip
     return TensorDictSequential(actor, noise)
 

@@ -81,6 +81,15 @@ def check_env_scales(scales: Any, num_envs: Any) -> tuple[float, float]:
     return float(scales[0]), float(scales[1])
 
 
+def check_env_scale_scope(scope: Any) -> str:
+    """``algo.exploration_env_scales_scope`` (all or obstacle_free); ValueError naming it."""
+    _need(
+        scope in MIRROR_SCOPES,
+        f"algo.exploration_env_scales_scope must be all or obstacle_free, got {scope!r}",
+    )
+    return str(scope)
+
+
 def _need(ok: bool, msg: str) -> None:
     if not ok:
         raise ValueError(msg)
@@ -145,6 +154,7 @@ class AlgoConfig:
     name: str = "td3"
     exploration_sigma_min: float = 0.0
     exploration_env_scales: tuple[float, float] | None = None
+    exploration_env_scales_scope: str = "all"
     loss_function: str = "l2"
     critic_layer_norm: bool = False
     actor_tie_sides: bool = False
@@ -239,6 +249,7 @@ class AlgoConfig:
             )
         if self.exploration_env_scales is not None:
             check_env_scales(self.exploration_env_scales, self.num_envs)
+        check_env_scale_scope(self.exploration_env_scales_scope)
         _need(
             self.mirror_augment_scope in MIRROR_SCOPES,
             "algo.mirror_augment_scope must be all or obstacle_free, got "

@@ -215,6 +215,7 @@ def _make_learner(algo: AlgoConfig, device: torch.device) -> tuple[Any, Any, Any
         sigma_min=algo.exploration_sigma_min,
         env_scales=algo.exploration_env_scales,
         num_envs=algo.num_envs,
+        env_scale_scope=algo.exploration_env_scales_scope,
     ).to(device)
     return actor, loss, policy
 

@@ -22,6 +22,9 @@ exploration_sigma_min: 0.05  # [D] floor of the decayed sigma (Table 4: none, be
 # seeds 7, 6: faster on both (+0.10 / +0.03 m/s straight), less safe on both; [0.5, 3], seeds
 # 7, 6, 3, 4: targets met 5.5 (default: 5.5), slower (0.711 vs 0.736 m/s), obstacles 96.0 vs 97.2 %
 exploration_env_scales: null
+# [R] where the levels apply: all = every step; obstacle_free = only while no obstacle is detected
+# (rows that see one explore with sigma); docs/experiments.md
+exploration_env_scales_scope: all
 policy_delay: 2  # [T4] actor + target update every 2nd critic update
 nstep: 5  # [T4] n of the n-step (DMSU) target; the paper compares 1..6, 5 is its best
 loss_function: l2  # critic loss (l2 = MSE, smooth_l1, l1)
