@@ -251,6 +251,11 @@ class AlgoConfig:
             check_env_scales(self.exploration_env_scales, self.num_envs)
         check_env_scale_scope(self.exploration_env_scales_scope)
         _need(
+            self.exploration_env_scales is not None or self.exploration_env_scales_scope == "all",
+            "algo.exploration_env_scales_scope="
+            f"{self.exploration_env_scales_scope} needs algo.exploration_env_scales=[lo, hi]",
+        )
+        _need(
             self.mirror_augment_scope in MIRROR_SCOPES,
             "algo.mirror_augment_scope must be all or obstacle_free, got "
             f"{self.mirror_augment_scope!r}",

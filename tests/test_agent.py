@@ -278,6 +278,26 @@ def test_per_env_noise_scales_each_env_by_its_level():
     assert not torch.equal(a, b)
 
 
+def test_per_env_noise_obstacle_free_scope_keeps_sigma_where_an_obstacle_is_seen():
+    """Scope obstacle_free: levels apply where D_RO is at the detection radius, else scale 1."""
+    actor = make_actor(OBS, ACT, HID)
+    torch.nn.init.zeros_(actor.module[0][-1].weight)
+    torch.nn.init.zeros_(actor.module[0][-1].bias)
+    observation = torch.zeros(4, OBS)
+    observation[:, 1] = torch.tensor([1.0, 0.5, 1.0, -0.2])  # envs 1 and 3 detect an obstacle
+    obs = TensorDict({"observation": observation}, [4])
+    plain = make_exploration_policy(actor, sigma_init=0.01)
+    scoped = make_exploration_policy(
+        actor, sigma_init=0.01, env_scales=(1.0, 4.0), num_envs=4, env_scale_scope="obstacle_free"
+    )
+    a, b = _noise_of(plain, obs, 5), _noise_of(scoped, obs, 5)
+    scale = torch.tensor([1.0, 1.0, 3.0, 1.0]).unsqueeze(-1)
+    assert torch.allclose(b, a * scale, atol=1e-6)
+    assert "observation" in scoped[1].in_keys
+    with pytest.raises(ValueError, match="exploration_env_scales_scope .* got 'near'"):
+        make_exploration_policy(actor, env_scales=(1.0, 2.0), num_envs=3, env_scale_scope="near")
+
+
 def test_per_env_noise_off_is_the_plain_module_and_bad_scales_are_named():
     """Without env_scales the noise is unchanged; bad scales and batch shapes raise, naming them."""
     actor = make_actor(OBS, ACT, HID)

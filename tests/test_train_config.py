@@ -171,6 +171,16 @@ def test_unknown_and_missing_keys_are_named():
             "algo.exploration_env_scales must be null or [lo, hi] with 0 <= lo <= hi",
         ),
         (
+            "algo",
+            {"exploration_env_scales_scope": "near"},
+            "algo.exploration_env_scales_scope must be all or obstacle_free, got 'near'",
+        ),
+        (
+            "algo",
+            {"exploration_env_scales_scope": "obstacle_free"},
+            "algo.exploration_env_scales_scope=obstacle_free needs algo.exploration_env_scales",
+        ),
+        (
             "train",
             {"validation": {"s_tight": -2}},
             "train.validation.s_tight must be an integer >= 0, got -2",

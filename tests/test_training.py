@@ -122,6 +122,9 @@ def test_per_env_noise_trains_and_changes_only_the_exploration(base_run, tmp_pat
     summary = train(_cfg("algo.exploration_env_scales=[1.0,4.0]"), run_dir=tmp_path / "spread")
     assert summary["frames"] == 320
     assert _numbers(tmp_path / "spread") != _numbers(run_dir)
+    scoped = "algo.exploration_env_scales_scope=obstacle_free"
+    train(_cfg("algo.exploration_env_scales=[1.0,4.0]", scoped), run_dir=tmp_path / "scoped")
+    assert _numbers(tmp_path / "scoped") not in (_numbers(run_dir), _numbers(tmp_path / "spread"))
 
 
 def test_sigterm_checkpoints_and_stops(tmp_path):
