@@ -23,7 +23,8 @@ exploration_sigma_min: 0.05  # [D] floor of the decayed sigma (Table 4: none, be
 # 7, 6, 3, 4: targets met 5.5 (default: 5.5), slower (0.711 vs 0.736 m/s), obstacles 96.0 vs 97.2 %
 exploration_env_scales: null
 # [R] where the levels apply: all = every step; obstacle_free = only while no obstacle is detected
-# (rows that see one explore with sigma); docs/experiments.md
+# (rows that see one explore with sigma). [0.2, 6] obstacle_free, seeds 7, 6, 3, 4: slower than
+# the default on every seed (0.686 vs 0.736 m/s), targets met 5.0 vs 5.5 (docs/experiments.md)
 exploration_env_scales_scope: all
 policy_delay: 2  # [T4] actor + target update every 2nd critic update
 nstep: 5  # [T4] n of the n-step (DMSU) target; the paper compares 1..6, 5 is its best
