@@ -18,9 +18,9 @@ exploration_decay: 0.9  # [T4]
 exploration_decay_every: 5000  # [T4] env frames
 exploration_sigma_min: 0.05  # [D] floor of the decayed sigma (Table 4: none, below 0.01 after ~110 k frames)
 # [R] per-env noise levels (FastTD3-style): null = every env gets sigma; [lo, hi] = env i of N gets
-# sigma * (lo + (hi - lo) * i / (N - 1)), fixed for the run (docs/experiments.md). [0.2, 6],
-# seeds 7, 6: faster on both (+0.10 / +0.03 m/s straight), less safe on both; [0.5, 3], seeds
-# 7, 6, 3, 4: targets met 5.5 (default: 5.5), slower (0.711 vs 0.736 m/s), obstacles 96.0 vs 97.2 %
+# sigma * (lo + (hi - lo) * i / (N - 1)), fixed for the run (docs/experiments.md). Seeds 7, 6,
+# 3, 4, targets met (default: 5.5): [0.2, 6] 5.5 (faster on 7, 6, slower on 3, 4, collisions 3.7
+# vs 2.2 %); [0.5, 3] 5.5 (slower, 0.711 vs 0.736 m/s straight, obstacles 96.0 vs 97.2 %)
 exploration_env_scales: null
 # [R] where the levels apply: all = every step; obstacle_free = only while no obstacle is detected
 # (rows that see one explore with sigma). [0.2, 6] obstacle_free, seeds 7, 6, 3, 4: slower than
