@@ -29,6 +29,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import Bounded
+from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import MLP, AdditiveGaussianModule, ValueOperator
 from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 
@@ -295,18 +296,19 @@ class ExponentialGaussianModule(AdditiveGaussianModule):
             scale = torch.linspace(lo, hi, num_envs).unsqueeze(-1)
         self.register_buffer("env_scale", scale)
         self.env_scale_scope = check_env_scale_scope(env_scale_scope)
-        self._free_rows: torch.Tensor | None = None
-        if env_scales is not None and env_scale_scope == "obstacle_free":
+        self._scoped = env_scales is not None and env_scale_scope == "obstacle_free"
+        if self._scoped:
             self.in_keys = [self.action_key, "observation"]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Add the noise (RANDOM exploration only); reads the observation for the scope."""
-        if self.env_scale is not None and self.env_scale_scope == "obstacle_free":
-            self._free_rows = no_obstacle_detected(tensordict.get("observation"))
-        try:
+        """Add the noise (RANDOM exploration only); the scoped levels read the observation."""
+        if not self._scoped:
             return super().forward(tensordict)
-        finally:
-            self._free_rows = None
+        if exploration_type() in (ExplorationType.RANDOM, None):
+            free = no_obstacle_detected(tensordict.get("observation"))
+            action = self._level_noise(tensordict.get(self.action_key), free)
+            tensordict.set(self.action_key, action)
+        return tensordict
 
     def step(self, frames: int = 1) -> None:
         """Advance the schedule by ``frames`` environment steps (no host sync)."""
@@ -326,6 +328,10 @@ class ExponentialGaussianModule(AdditiveGaussianModule):
     def _add_noise(self, action: torch.Tensor) -> torch.Tensor:
         if self.env_scale is None:
             return super()._add_noise(action)
+        return self._level_noise(action, None)
+
+    def _level_noise(self, action: torch.Tensor, free_rows: torch.Tensor | None) -> torch.Tensor:
+        """``action`` plus noise at each env's level (level 1 where ``free_rows`` is False)."""
         n = self.env_scale.shape[0]
         if action.ndim != 2 or action.shape[0] != n:
             raise ValueError(
@@ -334,8 +340,8 @@ class ExponentialGaussianModule(AdditiveGaussianModule):
             )
         noise = torch.normal(mean=self.mean.expand(action.shape), std=self.std.expand(action.shape))
         scale = self.env_scale
-        if self._free_rows is not None:
-            scale = torch.where(self._free_rows, scale, torch.ones_like(scale))
+        if free_rows is not None:
+            scale = torch.where(free_rows, scale, torch.ones_like(scale))
         action = action + noise.to(action.device) * (self.sigma * scale)
         return self.spec[self.action_key].project(action)
 
