@@ -28,4 +28,4 @@ hydra:
       algo.critic_hidden: choice([128,128], [256,256], [400,300])
       algo.exploration_sigma_min: interval(0.0, 0.05)
       algo.tau: tag(log, interval(0.0002, 0.005))  # Table 4: 0.0005
-      algo.gamma: choice(0.95, 0.97, 0.99)  # Table 4: 0.95
+      algo.gamma: choice(0.95, 0.97, 0.98, 0.99)  # Table 4: 0.95
