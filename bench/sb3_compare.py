@@ -78,7 +78,6 @@ BASE_OVERRIDES = (
     "algo.actor_lr=1e-4",
     "algo.critic_lr=1e-4",
     "algo.tau=0.0005",
-    "algo.gamma=0.99",  # the default when the table was measured (now 0.98); pinned to repeat it
 )
 #: Extra train.py overrides of ours' side: a wall-time budget, no bar, no export/validation.
 OURS_FIXED = ("train.frames=null", "train.progress=false", "train.export=false")

@@ -58,7 +58,7 @@ def test_project_defaults_build_typed_settings():
     algo = AlgoConfig.from_mapping(ALGO)
     assert algo.nstep == 5 and algo.batch_size == 512 and algo.policy_delay == 2
     assert algo.actor_hidden == (128, 128) and algo.critic_hidden == (128, 128)
-    assert isinstance(algo.exploration_decay_every, float) and algo.gamma == 0.98
+    assert isinstance(algo.exploration_decay_every, float) and algo.gamma == 0.99
     assert algo.fused_adam is True and algo.num_threads == 1 and algo.update_impl == "fast"
     assert (algo.actor_lr, algo.critic_lr, algo.tau) == (3e-4, 3e-4, 5e-3)
     assert (algo.lr_schedule, algo.lr_final_factor, algo.schedule_tau) == ("cosine", 0.1, True)

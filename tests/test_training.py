@@ -82,7 +82,7 @@ def test_checkpoints_hold_the_run_facts(base_run):
         "nstep": 5,
         "seed": 24,
         "scenario": "dte",
-        "gamma": 0.98,
+        "gamma": 0.99,
         "timeout_is_terminal": True,
         "tie_sides": False,
         "mirror": False,

@@ -3,11 +3,10 @@
 # from Table 4 on measurements (docs/experiments.md; README "Defaults vs Table 4"). The literal
 # Table 4 is the preset algo=td3_paper.
 name: td3
-# [D] discount (Table 4: 0.95, a horizon of ~8 m at 0.8 m/s; obstacles need more). 0.98 over 0.99:
-# at 0.99 the step-reward stream (89) outweighs the +60 goal bonus, so speed near a goal is worth
-# ~nothing (docs/experiments/goal_vs_stream.py); seeds 7, 6, 3, 4 meet 6.5 of 9 targets vs 5.5,
-# 0.766 vs 0.736 m/s straight, 1.7 vs 2.2 % collisions (docs/experiments.md, "The discount at the goal")
-gamma: 0.98
+# [D] discount (Table 4: 0.95, a horizon of ~8 m at 0.8 m/s; obstacles need more). 0.98 over 8
+# seeds: more precise paths (s_path 0.26 vs 0.41 m), slower (0.759 vs 0.771 m/s), 2.7 vs 1.8 %
+# collisions, 5.5 vs 6.75 targets; 0.97 loses obstacles (docs/experiments.md, "The discount at the goal")
+gamma: 0.99
 # [D] learning rates and Polyak rate at the start of the run (Table 4: 1e-4, 1e-4, 5e-4, fixed);
 # they decay along lr_schedule below to 0.1x, i.e. to 3e-5 and 5e-4 at the end
 actor_lr: 3.0e-4
