@@ -16,7 +16,8 @@ path protocols keep the target at (their waypoint is 3-13 m ahead, SPEC §6) and
 The stream of step rewards is worth up to ``r(V) / (1 − γ)``: 89 at γ = 0.99, more than the
 goal bonus. Near the goal, arriving sooner then buys almost nothing (and at γ = 0.99 ``Q``
 even rises with the distance left), so the critic's speed preference there is small against
-its noise. Weights and constants come from :class:`deepsea_rl.config.RewardConfig`.
+its noise. Weights and constants come from :class:`deepsea_rl.config.RewardConfig`, the step reward
+from the env's own :func:`deepsea_rl.rewards.step_reward`.
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ from __future__ import annotations
 import argparse
 import math
 
+import torch
+
+from deepsea_rl import rewards
 from deepsea_rl.config import RewardConfig, RobotParams
 
 FULL_SPEED = 0.84  # m/s, full command on all four tracks (SPEC §1.4 envelope, measured)
@@ -32,9 +36,23 @@ DISTANCES = (2.0, 5.0, 10.0, 30.0, 80.0)  # m to the goal radius
 
 
 def step_reward(speed: float, rw: RewardConfig) -> float:
-    """Eq. 15 on a straight approach: heading reward 1, no obstacle or slip penalty."""
-    r_v = rw.k2 * (speed - rw.v_min) if speed >= rw.v_min else -1.0
-    return (rw.eps1 * 1.0 + rw.eps2 * r_v) / (rw.eps1 + rw.eps2)
+    """Eq. 15 (:func:`deepsea_rl.rewards.step_reward`) on a straight approach: heading error 0,
+    no obstacle in range, no slip, not yet at the goal."""
+    one = torch.ones(1, dtype=torch.float64)
+    no = torch.zeros(1, dtype=torch.bool)
+    out = rewards.step_reward(
+        phi_rt=0.0 * one,
+        d_rt=math.inf * one,
+        d_ro=math.inf * one,
+        speed=speed * one,
+        slip=torch.zeros(1, 4, dtype=torch.float64),
+        timeout=no,
+        at_final_target=no,
+        cfg=rw,
+        collision_radius=0.0,
+        safety_radius=0.0,
+    )
+    return float(out["reward"])
 
 
 def approach_value(d: float, speed: float, gamma: float, rw: RewardConfig, dt: float) -> float:
