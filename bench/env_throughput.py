@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import functools
 import importlib.util
 import inspect
 import json
@@ -256,8 +257,13 @@ def bench_physics(
     seconds: float,
     repeats: int,
     warmup: float,
+    tracks_first: bool = False,
 ) -> dict:
-    """Pure ``control_step`` env steps/s with pre-generated commands, xi and resistance."""
+    """Pure ``control_step`` env steps/s with pre-generated commands, xi and resistance.
+
+    ``tracks_first``: the inputs and state in ``control_step(track_dim=0)``'s layout (what the
+    compiled env step runs), pre-transposed outside the timing.
+    """
     gen = torch.Generator().manual_seed(4321 + num_envs)
     params = DynamicsParams()
     c = PhysicsConstants.from_params(params)
@@ -265,7 +271,12 @@ def bench_physics(
     draws = [draw_step_noise(num_envs, params, f_rand, gen) for _ in range(NUM_ACTION_BATCHES)]
     wmax = params.robot.wheel_speed_max
     cmds = wmax * torch.rand(NUM_ACTION_BATCHES, num_envs, 4, generator=gen)
-    state = {"s": initial_state(num_envs), "i": 0}
+    s0 = initial_state(num_envs)
+    if tracks_first:
+        draws = [(xi.permute(1, 2, 0).contiguous(), r) for xi, r in draws]
+        cmds = cmds.transpose(1, 2).contiguous()
+        s0 = s0._replace(wheel_speed=s0.wheel_speed.t().contiguous(), slip=s0.slip.t().contiguous())
+    state = {"s": s0, "i": 0}
 
     def step() -> None:
         i = state["i"] % NUM_ACTION_BATCHES
@@ -441,7 +452,9 @@ def bench_size(
         ratio = measured["compiled"]["steps_per_s"] / measured["eager"]["steps_per_s"]
         print(f"  n={n} compiled / eager (interleaved windows): {ratio:.2f}", file=sys.stderr)
     for mode in [] if args.no_physics else modes:
-        r = bench_physics(n, physics_fns[mode], args.seconds, args.repeats, args.warmup)
+        r = bench_physics(
+            n, physics_fns[mode], args.seconds, args.repeats, args.warmup, mode == "compiled"
+        )
         phys_rows[mode] = {"num_envs": n, "mode": f"physics {mode}", "kind": "physics", **r}
         print(f"  n={n} physics {mode}: {fmt_rate(r['steps_per_s'])} steps/s", file=sys.stderr)
     rows = []
@@ -487,7 +500,12 @@ def main(argv: list[str] | None = None) -> dict:
     t_start = time.perf_counter()
     ref_runs = [bench_reference(args.seconds, args.repeats, args.warmup)]
     print(f"  reference: env {fmt_rate(ref_runs[0]['env_steps_per_s'])} steps/s", file=sys.stderr)
-    compiled_physics = torch.compile(control_step, dynamic=False) if "compiled" in modes else None
+    # compiled physics as the compiled env step runs it: tracks first (vectorised over the batch)
+    compiled_physics = (
+        torch.compile(functools.partial(control_step, track_dim=0), dynamic=False)
+        if "compiled" in modes
+        else None
+    )
     physics_fns = {"eager": control_step, "compiled": compiled_physics}
     rows = []
     for n in args.sizes:

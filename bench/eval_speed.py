@@ -37,7 +37,6 @@ import argparse
 import contextlib
 import copy
 import cProfile
-import functools
 import importlib.util
 import io
 import json
@@ -226,7 +225,12 @@ def compiled_rollout() -> ModuleType:
     from deepsea_rl.env import MiningEnv
 
     module = _load_module(ROOT / "deepsea_rl/evaluation/episodes.py", "_eval_speed_compiled_ro")
-    module.MiningEnv = functools.partial(MiningEnv, compile_step=True)
+
+    def compiled_env(*args: Any, **kwargs: Any) -> MiningEnv:
+        kwargs["compile_step"] = True  # also over rollout's own compile_step=False
+        return MiningEnv(*args, **kwargs)
+
+    module.MiningEnv = compiled_env
     return module
 
 

@@ -181,23 +181,27 @@ def velocity_derivatives(
     wheel_speed: torch.Tensor,
     resistance: torch.Tensor,
     c: PhysicsConstants,
+    track_dim: int = -1,
 ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, ...], torch.Tensor]:
     """``(dv/dt, dω/dt)``, the analytic 2×2 Jacobian ``(J11, J12, J21, J22)`` and the slips.
 
     ``resistance`` is the random resistance force ``R_rand`` (N), shape ``[batch]``.
+    ``track_dim``: the axis of ``wheel_speed`` (and of the returned slips) that holds the four
+    tracks: ``-1`` for ``[batch, 4]`` (the default), ``0`` for ``[4, batch]`` (see
+    :func:`control_step`).
     """
     hb = c.half_gauge
     v_left = speed - yaw_rate * hb
     v_right = speed + yaw_rate * hb
-    ground = torch.stack((v_left, v_left, v_right, v_right), dim=-1)
+    ground = torch.stack((v_left, v_left, v_right, v_right), dim=track_dim)
     belt = wheel_speed * c.wheel_radius
     slip, dslip = slip_and_derivative(belt, ground, c.speed_eps)
     force, dforce = traction_and_derivative(slip, c)
     ds = dforce * dslip  # dF_k / dv_k
-    s_left = ds[..., 0] + ds[..., 1]
-    s_right = ds[..., 2] + ds[..., 3]
-    f_left = force[..., 0] + force[..., 1]
-    f_right = force[..., 2] + force[..., 3]
+    s_left = ds.select(track_dim, 0) + ds.select(track_dim, 1)
+    s_right = ds.select(track_dim, 2) + ds.select(track_dim, 3)
+    f_left = force.select(track_dim, 0) + force.select(track_dim, 1)
+    f_right = force.select(track_dim, 2) + force.select(track_dim, 3)
 
     th_v = torch.tanh(speed / c.speed_eps)
     th_w = torch.tanh(yaw_rate / c.yaw_rate_eps)
@@ -226,6 +230,7 @@ def substep(
     dt: float | None = None,
     explicit_substeps: int = 0,
     with_slip: bool = True,
+    track_dim: int = -1,
 ) -> RobotState:
     """Advance one physics substep of ``dt`` (default ``c.dt``).
 
@@ -236,7 +241,8 @@ def substep(
 
     ``with_slip=False`` (implicit step only) skips the end-of-substep slip and returns
     ``state.slip`` unchanged: the next substep recomputes the slip from the velocities, so
-    ``control_step`` only needs it after its last substep.
+    ``control_step`` only needs it after its last substep. ``track_dim``: see
+    :func:`control_step`.
     """
     h = c.dt if dt is None else dt
     wheel = state.wheel_speed + xi * (wheel_cmd - state.wheel_speed)
@@ -245,14 +251,14 @@ def substep(
         hk = h / explicit_substeps
         slip = state.slip
         for _ in range(explicit_substeps):
-            dv, dw, _, slip = velocity_derivatives(v, w, wheel, resistance, c)
+            dv, dw, _, slip = velocity_derivatives(v, w, wheel, resistance, c, track_dim)
             v, w = v + hk * dv, w + hk * dw
             mid = psi + 0.5 * hk * w
             x = x + hk * v * torch.cos(mid)
             y = y + hk * v * torch.sin(mid)
             psi = psi + hk * w
         return RobotState(x, y, psi, v, w, wheel, slip)
-    dv, dw, (j11, j12, j21, j22), _ = velocity_derivatives(v, w, wheel, resistance, c)
+    dv, dw, (j11, j12, j21, j22), _ = velocity_derivatives(v, w, wheel, resistance, c, track_dim)
     a11, a12, a21, a22 = 1.0 - h * j11, -h * j12, -h * j21, 1.0 - h * j22
     b1, b2 = h * dv, h * dw
     det = a11 * a22 - a12 * a21
@@ -266,7 +272,7 @@ def substep(
         return RobotState(x, y, psi, v, w, wheel, state.slip)
     # Slip reported at the end of the substep, consistent with the new velocities.
     hb = c.half_gauge
-    ground = torch.stack((v - w * hb, v - w * hb, v + w * hb, v + w * hb), dim=-1)
+    ground = torch.stack((v - w * hb, v - w * hb, v + w * hb, v + w * hb), dim=track_dim)
     slip, _ = slip_and_derivative(wheel * c.wheel_radius, ground, c.speed_eps)
     return RobotState(x, y, psi, v, w, wheel, slip)
 
@@ -278,6 +284,7 @@ def control_step(
     resistance: torch.Tensor,
     c: PhysicsConstants,
     explicit_substeps: int = 0,
+    track_dim: int = -1,
 ) -> RobotState:
     """One control step: ``c.substeps`` substeps with the command held.
 
@@ -288,17 +295,26 @@ def control_step(
         resistance: ``[batch]`` random resistance force R_rand (N), constant over the step.
         c: precomputed constants.
         explicit_substeps: 0 for the production implicit step, K > 0 for the fine reference.
+        track_dim: ``-1`` (default): the layouts above. ``0``: **tracks first**, i.e.
+            ``wheel_cmd``, ``state.wheel_speed`` and ``state.slip`` are ``[4, batch]`` and
+            ``xi`` is ``[substeps, 4, batch]`` (the returned state too). The same arithmetic
+            (eager results are bit-identical to the default layout, transposed); it exists for
+            ``torch.compile``, whose CPU kernels vectorise over the batch only when every
+            operand is contiguous along it (``MiningEnv``'s compiled step, ~5x faster physics).
     """
+    if track_dim not in (-1, 0):
+        raise ValueError(f"track_dim must be -1 (tracks last) or 0 (tracks first), got {track_dim}")
     last = c.substeps - 1
     for k in range(c.substeps):
         state = substep(
             state,
             wheel_cmd,
-            xi[:, k],
+            xi[k] if track_dim == 0 else xi[:, k],
             resistance,
             c,
             explicit_substeps=explicit_substeps,
             with_slip=k == last,  # only the last substep's slip is observed (SPEC §2.3)
+            track_dim=track_dim,
         )
     return state
 

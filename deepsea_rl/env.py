@@ -220,17 +220,24 @@ def transition(
     obstacles: torch.Tensor,
     mask: torch.Tensor,
     c: StepConstants,
+    tracks_first: bool = False,
 ) -> tuple:
     """One pure env transition: action (Eq. 10) → physics → reward/end (Eq. 15) → observation.
 
     Random inputs are pre-drawn (``xi``, ``resistance``, sensor ``noise``), so the function is
     deterministic and ``torch.compile``-friendly. Returns ``(robot, outcome, D_RT, D_RO,
     next_waypoint, steps, observation)``; ``outcome`` holds reward, reward terms and flags.
+    ``tracks_first=True``: ``action`` ``[4, n]``, ``xi`` ``[substeps, 4, n]`` and the robot's
+    ``wheel_speed``/``slip`` ``[4, n]`` (see :func:`to_tracks_first`); the returned robot has
+    them as ``[n, 4]`` views again. The compiled step uses it (vectorised physics kernels).
     """
     rows = torch.arange(waypoints.shape[0], device=waypoints.device)
     target = waypoints[rows, waypoint]
     wheel_cmd = wheel_command(action, c.wheel_speed_max)
-    new = control_step(robot, wheel_cmd, xi, resistance, c.physics)
+    track_dim = 0 if tracks_first else -1
+    new = control_step(robot, wheel_cmd, xi, resistance, c.physics, track_dim=track_dim)
+    if tracks_first:
+        new = new._replace(wheel_speed=new.wheel_speed.t(), slip=new.slip.t())
     tc = c.physics.control_dt
     acc_x = (new.speed - robot.speed) / tc
     acc_w = (new.yaw_rate - robot.yaw_rate) / tc
@@ -262,6 +269,25 @@ def transition(
     after = path_length_after(waypoints, num_waypoints, waypoint) if c.path_goal_distance else None
     obs = observe(new, acc_x, acc_w, waypoints[rows, waypoint], obstacles, mask, noise, c, after)
     return new, out, d_rt, d_ro, waypoint, steps, obs
+
+
+def to_tracks_first(args: tuple) -> tuple:
+    """:func:`transition`'s arguments (without ``c``) in its ``tracks_first=True`` layout.
+
+    Contiguous copies with the four tracks (and ``xi``'s substeps) first, so that every
+    per-track operand of the compiled physics is contiguous along the batch. Eager, ~0.4 ms at
+    4096 envs.
+    """
+    robot, action, xi, *rest = args
+    robot = robot._replace(
+        wheel_speed=robot.wheel_speed.t().contiguous(), slip=robot.slip.t().contiguous()
+    )
+    return (robot, action.t().contiguous(), xi.permute(1, 2, 0).contiguous(), *rest)
+
+
+def _transition_tracks_first(*args) -> tuple:
+    """:func:`transition` with ``tracks_first=True`` (what the compiled env step compiles)."""
+    return transition(*args, tracks_first=True)
 
 
 def check_device(device: torch.device | str) -> torch.device:
@@ -349,8 +375,14 @@ class MiningEnv(EnvBase):
 
     # ------------------------------------------------------------------ compiled step
     def _start_compiled(self) -> None:
-        self._transition = torch.compile(transition, dynamic=False)
+        self._transition = torch.compile(_transition_tracks_first, dynamic=False)
         self._compiled_pending = True  # the next call compiles (timed)
+
+    def _call_transition(self, args: tuple) -> tuple:
+        """The current transition on ``args`` (its last entry the :class:`StepConstants`)."""
+        if self._transition is transition:
+            return transition(*args)
+        return self._transition(*to_tracks_first(args[:-1]), args[-1])
 
     def _run_transition(self, *args) -> tuple:
         """``transition(*args)``, eager or compiled per ``compile_step`` (no host sync)."""
@@ -360,10 +392,10 @@ class MiningEnv(EnvBase):
                 if self._eager_calls > self.compile_after:
                     self._start_compiled()
                     return self._run_transition(*args)
-            return self._transition(*args)
+            return self._call_transition(args)
         start = time.perf_counter()
         try:
-            out = self._transition(*args)
+            out = self._call_transition(args)
         except Exception as exc:  # inductor needs a working C++ toolchain
             if self.compile_step != "auto":
                 raise
@@ -488,19 +520,28 @@ class MiningEnv(EnvBase):
         width = 4 + 2 * self._layout.obstacles.shape[1]
         return sensor_noise((self.batch_size[0], width), noise_cfg.mu, self._generator, self.device)
 
-    def _observe(self, robot: RobotState, acc_x: torch.Tensor, acc_w: torch.Tensor) -> torch.Tensor:
-        """Noisy observation (Eqs. 5-9) of the current state."""
-        return observe(
-            robot,
-            acc_x,
-            acc_w,
-            self._current_target(),
-            self._layout.obstacles,
-            self._layout.obstacle_mask,
-            self._draw_sensor_noise(),
-            self._constants,
-            self._path_after(),
-        )
+    def _observe_at_rest(self, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """Noisy observation (Eqs. 5-9) of the robots at rest (zero accelerations), as a reset
+        sees them: every row ``[n, 12]``, or the rows ``rows`` only ``[len(rows), 12]``.
+
+        The sensor noise is drawn for the whole batch either way, so the env's random stream
+        does not depend on which rows reset.
+        """
+        noise = self._draw_sensor_noise()
+        lay = self._layout
+        robot, target, after = self._robot, self._current_target(), self._path_after()
+        obstacles, mask = lay.obstacles, lay.obstacle_mask
+        if rows is not None:
+
+            def pick(t: torch.Tensor | None) -> torch.Tensor | None:
+                return None if t is None else t.index_select(0, rows)
+
+            robot = RobotState(*(pick(f) for f in robot))
+            target, obstacles, mask, noise, after = map(
+                pick, (target, obstacles, mask, noise, after)
+            )
+        zeros = torch.zeros_like(robot.x)
+        return observe(robot, zeros, zeros, target, obstacles, mask, noise, self._constants, after)
 
     def _path_after(self) -> torch.Tensor | None:
         """:func:`path_length_after` of the current waypoints with ``path_goal_distance``."""
@@ -711,9 +752,12 @@ class MiningEnv(EnvBase):
             )
             self._steps = torch.where(mask, 0, self._steps)
             self._waypoint = torch.where(mask, 0, self._waypoint)
-            zeros = torch.zeros(n, device=self.device)
-            obs = self._observe(self._robot, zeros, zeros)
-            self._observation = torch.where(m4, obs, self._observation)
+            if count == n:
+                self._observation = torch.where(m4, self._observe_at_rest(), self._observation)
+            else:  # a partial auto-reset: observe only the new episodes (same noise stream)
+                rows = mask.nonzero().squeeze(1)
+                obs = self._observe_at_rest(rows)
+                self._observation = self._observation.index_copy(0, rows, obs)
         robot = self._robot
         d_rt, _, d_ro = self._true_geometry(robot)
         zeros = torch.zeros(n, device=self.device)

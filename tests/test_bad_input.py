@@ -630,6 +630,7 @@ EVAL_CASES = [  # (overrides, pattern); policy=straight unless a policy / checkp
     ("test.directions_deg=[nan]", r"directions_deg.*nan"),
     ("test.directions_deg=abc", r"directions_deg.*'abc'"),
     ("test.max_batch=0", r"max_batch.*0"),
+    ("test.env_compile=maybe", r"env_compile.*'maybe'"),
     ("test.position_jitter=nan", r"position_jitter.*nan"),
     ("test.heading_jitter_deg=-1", r"heading_jitter_deg.*-1"),
     ("test.repeat_runs=0", r"repeat_runs.*0"),

@@ -290,3 +290,38 @@ def test_physics_is_symmetric_under_the_task_symmetries(state_map, perm):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
     assert out.yaw_rate.abs().max() > 1e-3  # the commands do turn the robot
     assert (s.slip[:, 0] - s.slip[:, 1]).abs().max() > 1e-4  # front and rear tracks differ
+
+
+@pytest.mark.parametrize("n", [1, 3, 64, 100])
+def test_tracks_first_layout_is_the_same_arithmetic(n):
+    """control_step(track_dim=0) on [4, n] tracks equals the default [n, 4] layout bit for bit."""
+    c = PhysicsConstants.from_params()
+    g = torch.Generator().manual_seed(n)
+    state = initial_state(n)._replace(
+        speed=torch.rand(n, generator=g) - 0.2,
+        yaw_rate=torch.rand(n, generator=g) - 0.5,
+        wheel_speed=torch.rand(n, 4, generator=g) * 3.0,
+    )
+    for _ in range(3):
+        cmd = torch.rand(n, 4, generator=g) * W_MAX
+        xi = 0.8 + 0.2 * torch.rand(n, c.substeps, 4, generator=g)
+        res = torch.rand(n, generator=g) * 100.0
+        first = state._replace(
+            wheel_speed=state.wheel_speed.t().contiguous(), slip=state.slip.t().contiguous()
+        )
+        got = control_step(
+            first, cmd.t().contiguous(), xi.permute(1, 2, 0).contiguous(), res, c, track_dim=0
+        )
+        state = control_step(state, cmd, xi, res, c)
+        assert got.wheel_speed.shape == (4, n) and got.slip.shape == (4, n)
+        got = got._replace(wheel_speed=got.wheel_speed.t(), slip=got.slip.t())
+        for a, b in zip(state, got, strict=True):
+            assert torch.equal(a, b)
+
+
+def test_control_step_rejects_a_bad_track_dim():
+    """track_dim is -1 (tracks last) or 0 (tracks first); anything else is named."""
+    c = PhysicsConstants.from_params()
+    with pytest.raises(ValueError, match="track_dim must be -1 .* got 1"):
+        control_step(initial_state(2), torch.zeros(2, 4), torch.ones(2, c.substeps, 4),
+                     torch.zeros(2), c, track_dim=1)  # fmt: skip

@@ -452,3 +452,41 @@ def test_observation_with_front_and_rear_tracks_swapped_is_the_swapped_observati
     obs_s = observe(swapped, acc_x, acc_w, target, obstacles, mask, None, env._constants)
     assert torch.equal(obs_s, swap_tracks_observation(obs))
     assert not torch.equal(obs_s, obs)
+
+
+def test_tracks_first_transition_equals_the_default_one():
+    """transition(tracks_first=True) on to_tracks_first(args) = transition(args), bit for bit
+    (what the compiled step runs; eager here)."""
+    from deepsea_rl.dynamics import draw_step_noise
+    from deepsea_rl.env import _transition_tracks_first, to_tracks_first, transition
+
+    env = make_env("dte", num_envs=37, seed=4)
+    env.reset()
+    g = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        action = torch.rand(37, 4, generator=g) * 2 - 1
+        xi, res = draw_step_noise(37, env.params, env._f_rand, env.generator)
+        lay = env.layout
+        args = (
+            env.robot_state, action, xi, res, env._draw_sensor_noise(), lay.waypoints,
+            lay.num_waypoints, env._waypoint, env._steps, lay.max_steps, lay.obstacles,
+            lay.obstacle_mask,
+        )  # fmt: skip
+        ref = transition(*args, env._constants)
+        got = _transition_tracks_first(*to_tracks_first(args), env._constants)
+        assert ref[1].keys() == got[1].keys()
+        flat = [*ref[0], *ref[1].values(), *ref[2:]]
+        for x, y in zip(flat, [*got[0], *got[1].values(), *got[2:]], strict=True):
+            assert x.shape == y.shape and torch.equal(x, y)
+        env._robot, env._waypoint, env._steps = ref[0], ref[4], ref[5]
+
+
+def test_partial_reset_observes_new_episodes_as_a_full_reset_would():
+    """The rows-only observation of a partial reset equals the full-batch one of those rows."""
+    env = make_env("ope", num_envs=21, seed=6)
+    env.reset()
+    rows = torch.tensor([0, 5, 6, 20])
+    state = env.generator.get_state()
+    full = env._observe_at_rest()
+    env.generator.set_state(state)
+    assert torch.equal(env._observe_at_rest(rows), full[rows])

@@ -162,3 +162,16 @@ def test_cuda_step_does_not_sync():
         env._step(td)
     finally:
         torch.cuda.set_sync_debug_mode("default")
+
+
+@pytest.mark.slow
+def test_real_compiled_step_tracks_eager():
+    """The real ``torch.compile`` step (tracks-first physics) follows the eager env to ~1e-4
+    over 12 steps with partial auto-resets (fused kernels round differently: not bit for bit)."""
+    cfg = EnvConfig(num_envs=8, max_steps=5)
+    compiled = MiningEnv(cfg, seed=3, compile_step=True)
+    got = _roll(compiled, 12)
+    assert compiled.compile_seconds is not None
+    assert compiled._transition is not env_module.transition
+    want = _roll(MiningEnv(cfg, seed=3), 12)
+    torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-4)

@@ -417,3 +417,24 @@ def test_classical_baseline_runs_through_a_protocol():
     res = run_protocol("obstacles", policy, settings)
     assert res.steps.batch_size == torch.Size([2, 20])
     assert res.summary["n_trials"] == 2
+
+
+def test_env_compile_builds_compiled_envs_with_the_same_protocol(monkeypatch):
+    """test.env_compile=true evaluates on MiningEnv(compile_step=True); with a stand-in
+    compile (eager tracks-first step) every per-trial figure equals the eager run's."""
+    calls = []
+
+    def fake_compile(fn, **kwargs):
+        calls.append(kwargs)
+        return fn
+
+    settings = EvalSettings(trials=4, env=EnvConfig(max_steps=30))
+    eager = run_protocol("obstacles", ConstantPolicy(0.8), settings)
+    monkeypatch.setattr(torch, "compile", fake_compile)
+    compiled = run_protocol(
+        "obstacles", ConstantPolicy(0.8), dataclasses.replace(settings, env_compile=True)
+    )
+    assert calls == [{"dynamic": False}]
+    assert eager.trials.keys() == compiled.trials.keys()
+    for key, value in eager.trials.items():
+        np.testing.assert_array_equal(np.asarray(value), np.asarray(compiled.trials[key]), key)

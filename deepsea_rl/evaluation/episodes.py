@@ -227,6 +227,7 @@ def rollout(
     seed: int = 0,
     device: str | torch.device = "cpu",
     progress: Callable[[int, int], None] | None = None,
+    compile_step: bool = False,
 ) -> TensorDict:
     """Run every layout row once, as one env batch, until all episodes are done.
 
@@ -237,6 +238,8 @@ def rollout(
         env_config: env settings (SPEC defaults when ``None``); ``num_envs`` is set to ``B``.
         seed: env noise seed.
         progress: ``progress(step, n_alive)`` after each control step.
+        compile_step: ``MiningEnv(compile_step=...)``; ``True`` compiles the env step (for this
+            batch size; not bit-identical to eager, see ``EvalSettings.env_compile``).
 
     Returns:
         TensorDict ``[B, T]`` (``T`` = steps until the last episode ended) with ``valid`` (the
@@ -248,7 +251,7 @@ def rollout(
     cfg = env_config if env_config is not None else EnvConfig()
     n = int(layout.batch_size[0])
     cfg = dataclasses.replace(cfg, num_envs=n)
-    env = MiningEnv(cfg, seed=seed, device=device, fixed_layout=layout)
+    env = MiningEnv(cfg, seed=seed, device=device, fixed_layout=layout, compile_step=compile_step)
     t_max = int(layout.max_steps.max())
     recorder = _Recorder(n, t_max, env.device)
     used = run_episodes(env, policy, recorder.record, t_max, progress)
@@ -268,7 +271,13 @@ def chunked_rollout(
     n = int(layout.batch_size[0])
     if n <= settings.max_batch:
         return rollout(
-            policy, layout, settings.env, seed=seed, device=settings.device, progress=progress
+            policy,
+            layout,
+            settings.env,
+            seed=seed,
+            device=settings.device,
+            progress=progress,
+            compile_step=settings.env_compile,
         )
     parts = []
     for i, lo in enumerate(range(0, n, settings.max_batch)):
@@ -281,6 +290,7 @@ def chunked_rollout(
                 seed=seed + 7919 * (i + 1),
                 device=settings.device,
                 progress=progress,
+                compile_step=settings.env_compile,
             )
         )
     t = max(p.batch_size[1] for p in parts)

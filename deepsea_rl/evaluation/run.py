@@ -34,6 +34,7 @@ _TEST_FIELDS = (
     "repeat_runs",
     "directions_deg",
     "max_batch",
+    "env_compile",
 )
 
 

@@ -45,8 +45,13 @@ class EvalSettings:
     repeat_runs: int = 3
     directions_deg: tuple[float, ...] = DIRECTIONS_DEG
     max_batch: int = 4096  # envs per MiningEnv batch; bigger test sets run in chunks
+    # torch.compile the env step (MiningEnv(compile_step=True)): faster on big batches, but
+    # not bit-identical to the eager default (fused kernels round differently, ~1e-6 per step)
+    env_compile: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.env_compile, bool):
+            raise EvaluationError(f"env_compile must be true or false, got {self.env_compile!r}")
         for name in ("trials", "repeat_runs", "max_batch", "steps_per_100m"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
