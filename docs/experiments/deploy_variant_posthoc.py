@@ -1,7 +1,9 @@
-"""Evaluate a checkpoint's deployed actor changed at deployment in one of two ways (probes).
+"""Evaluate a checkpoint's deployed actor changed at deployment in one of four ways (probes).
 
     python docs/experiments/deploy_variant_posthoc.py swap CHECKPOINT OUT_DIR
     python docs/experiments/deploy_variant_posthoc.py bend CHECKPOINT OUT_DIR --bearing 0.3 0.6
+    python docs/experiments/deploy_variant_posthoc.py throttle CHECKPOINT OUT_DIR
+    python docs/experiments/deploy_variant_posthoc.py throttle_sides CHECKPOINT OUT_DIR
 
 ``swap``: the front and rear track of a side are interchangeable in the model
 (``deepsea_rl.td3_parts.swap_tracks_observation``), so ``π'(s) = (π(s) + T π(T s)) / 2``
@@ -13,6 +15,13 @@ deployed actor (its ``train.deploy_mirror`` included) is wrapped that way.
 faded out as the bearing to the target grows, ``π' = f + w (π - f)`` with
 ``w = clip((hi - |φ_RT|) / (hi - lo), 0, 1)`` (``--bearing lo hi``, rad; ``φ_RT`` as observed),
 so the actor turns as ``f`` in sharp bends and keeps the mirror on straight stretches.
+
+``throttle``: while no obstacle is detected, all four track actions are raised by the same
+amount until the largest is 1, ``a' = a + (1 - max_k a_k)``: the same differential wheel
+command (so about the same yaw rate), the highest forward speed that keeps it; with an
+obstacle in range the action is unchanged. ``throttle_sides`` first gives both tracks of a
+side the faster one's action (``max(a_L1, a_L2)``, ``max(a_R1, a_R2)``), then shifts as
+``throttle`` does: the slower track of a side no longer holds the speed down.
 
 Every ``evaluate.py`` protocol then runs on it (500 trials, seed 0, no figures or rollouts)
 into ``OUT_DIR``. Neither is adopted (docs/experiments.md, "Where the path speed goes" and
@@ -32,7 +41,12 @@ from torch import nn
 
 from deepsea_rl.evaluation.run import run_evaluation
 from deepsea_rl.policies import load_policy
-from deepsea_rl.td3_parts import ObstacleFreeMirror, swap_tracks_action, swap_tracks_observation
+from deepsea_rl.td3_parts import (
+    ObstacleFreeMirror,
+    no_obstacle_detected,
+    swap_tracks_action,
+    swap_tracks_observation,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -64,9 +78,28 @@ class BendGate(nn.Module):
         return a_f + w * (a_m - a_f)
 
 
+class ThrottleUp(nn.Module):
+    """``a + (1 - max_k a_k)`` on the rows that detect no obstacle, ``a`` elsewhere; with
+    ``sides`` each side's two tracks first take the larger of their two actions."""
+
+    def __init__(self, net: nn.Module, sides: bool = False) -> None:
+        super().__init__()
+        self.net, self.sides = net, sides
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        a = self.net(x)
+        up = a
+        if self.sides:  # order L1 L2 R1 R2
+            left = up[..., 0:2].amax(dim=-1, keepdim=True)
+            right = up[..., 2:4].amax(dim=-1, keepdim=True)
+            up = torch.cat((left, left, right, right), dim=-1)
+        up = up + (1.0 - up.amax(dim=-1, keepdim=True))
+        return torch.where(no_obstacle_detected(x), up, a)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("variant", choices=("swap", "bend"))
+    p.add_argument("variant", choices=("swap", "bend", "throttle", "throttle_sides"))
     p.add_argument("checkpoint", type=Path)
     p.add_argument("out", type=Path)
     p.add_argument("--bearing", type=float, nargs=2, default=(0.3, 0.6), metavar=("LO", "HI"))
@@ -76,6 +109,8 @@ def main() -> None:
     inner = next(m for m in policy.modules() if isinstance(m, TensorDictModule))
     if args.variant == "swap":
         inner.module = TrackSwapMean(inner.module)
+    elif args.variant in ("throttle", "throttle_sides"):
+        inner.module = ThrottleUp(inner.module, sides=args.variant == "throttle_sides")
     else:
         seq = inner.module
         if not (isinstance(seq, nn.Sequential) and isinstance(seq[0], ObstacleFreeMirror)):

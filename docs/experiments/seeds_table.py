@@ -47,6 +47,15 @@ def value(metrics: dict, protocol: str, key) -> float:
     return float(node)
 
 
+def targets_met(metrics: dict) -> int:
+    """How many of the issue's nine targets (``ROWS``) one evaluation meets."""
+    met = 0
+    for _, proto, key, _, (op, target) in ROWS:
+        v = value(metrics, proto, key)
+        met += v >= target if op == ">=" else v <= target
+    return met
+
+
 def fmt(x: float, kind: str) -> str:
     return f"{100 * x:.1f} %" if kind == "pct" else f"{x:.3f}"
 
@@ -74,6 +83,12 @@ def paired(other: list[dict], base: list[dict]) -> None:
             f"| {label} | {' / '.join(fmt(v, kind) for v in a)} | "
             f"{' / '.join(fmt(v, kind) for v in b)} | {diff} | {verdict} |"
         )
+    ta, tb = [targets_met(m) for m in base], [targets_met(m) for m in other]
+    print(
+        f"| targets met (of {len(ROWS)}) | {' / '.join(map(str, ta))} (mean {np.mean(ta):.2f}) | "
+        f"{' / '.join(map(str, tb))} (mean {np.mean(tb):.2f}) | "
+        f"{' / '.join(f'{b - a:+d}' for a, b in zip(ta, tb, strict=True))} | |"
+    )
 
 
 def main() -> None:
@@ -109,6 +124,10 @@ def main() -> None:
         if base:
             row += f" {fmt(value(base, proto, key), kind)} |"
         print(row)
+    met = [targets_met(m) for m in runs]
+    per = ", ".join(map(str, met))
+    row = f"| targets met (of {len(ROWS)}) | {per} | mean {np.mean(met):.2f} | | |"
+    print(row + (f" {targets_met(base)} |" if base else ""))
 
 
 if __name__ == "__main__":
