@@ -40,9 +40,10 @@ test:
   repeat_runs: 3  # runs of the repeatability layout
   directions_deg: [-135, -90, -45, 0, 45, 90, 135, 180]  # multidir target bearings
   max_batch: 4096  # envs per MiningEnv batch (larger test sets run in chunks)
-  # torch.compile the env step: faster on big batches (multidir) once compiled (~5-100 s per
-  # batch size, cached on disk), but not bit-identical to the default eager step (results move
-  # by a trial or two; see bench/README.md). false keeps every published figure reproducible.
+  # torch.compile the env step: faster on big batches (multidir 6.2 vs 11.8 s) once compiled
+  # (~5-60 s per batch size, cached on disk), but not bit-identical to the default eager step
+  # (continuous figures move in the 3rd-4th digit; see bench/README.md). false keeps every
+  # published figure reproducible bit for bit.
   env_compile: false
 
 hydra:

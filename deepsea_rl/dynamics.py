@@ -300,7 +300,8 @@ def control_step(
             ``xi`` is ``[substeps, 4, batch]`` (the returned state too). The same arithmetic
             (eager results are bit-identical to the default layout, transposed); it exists for
             ``torch.compile``, whose CPU kernels vectorise over the batch only when every
-            operand is contiguous along it (``MiningEnv``'s compiled step, ~5x faster physics).
+            operand is contiguous along it (``MiningEnv``'s compiled step: 3.1 M control
+            steps/s of physics at 4096 envs on one CPU thread, bench/README.md).
     """
     if track_dim not in (-1, 0):
         raise ValueError(f"track_dim must be -1 (tracks last) or 0 (tracks first), got {track_dim}")
