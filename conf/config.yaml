@@ -44,6 +44,11 @@ train:
   # already equivariant there). 6 seeds, the same best.pt: straight deviation
   # 0.32 -> 0.15 m, better on every seed; s_path mixed (docs/experiments.md)
   deploy_mirror: obstacle_free
+  # the deployed actor (as above) at full throttle while no obstacle is detected: all four track
+  # actions raised equally until the largest is 1, a' = a + (1 - max a) (same steering
+  # differential, top forward speed; training untouched). Post hoc on 10 near-default actors:
+  # straight 0.749 -> 0.774 m/s, faster on every actor, obstacle rows unchanged (docs/experiments.md)
+  deploy_throttle: false
   # true: at every validation save both actors as checkpoints/validation/<frames>_{online,target}.pt
   # (actor-only; each loads in evaluate.py), to compare them or re-select a checkpoint later
   validation_snapshots: false

@@ -13,6 +13,9 @@ allow_unsafe: false
 # (runs since train.deploy_mirror hold obstacle_free), false = the trained actor without it,
 # obstacle_free = mirrored where no obstacle is detected, true = everywhere
 deploy_mirror: null
+# re-deploy a checkpoint's actor with (true) or without (false) full throttle off obstacles
+# (train.deploy_throttle): null = as saved
+deploy_throttle: null
 protocol: all  # all | straight | s_path | s_tight | obstacles | multidir | repeat; list or comma string
 trials: 500  # trials per protocol (per direction for multidir: 8 x trials envs)
 seed: 0  # fixes the test set: layouts and env noise (same seed = same layouts for every policy)

@@ -41,6 +41,7 @@ from deepsea_rl.td3_parts import (
     MirrorOut,
     ObstacleFreeMirror,
     ScaledTanh,
+    ThrottleOffObstacles,
     TieSides,
     no_obstacle_detected,
 )
@@ -76,7 +77,9 @@ __all__ = [
     "make_td3_loss",
     "make_update_fn",
     "mirror_actor",
+    "throttle_actor",
     "unmirror_actor",
+    "unthrottle_actor",
     "target_actor_state",
     "update_step",
 ]
@@ -196,6 +199,35 @@ def unmirror_actor(actor: TensorDictModule, mode: bool | str) -> TensorDictModul
             raise ValueError("unmirror_actor: the actor has no mirror")
         inner = nn.Sequential(*list(net)[1:-1])
     return TensorDictModule(inner, in_keys=list(actor.in_keys), out_keys=list(actor.out_keys))
+
+
+def throttle_actor(actor: TensorDictModule, on: bool = True) -> TensorDictModule:
+    """``actor`` driven at full throttle while no obstacle is detected (``train.deploy_throttle``).
+
+    The result shares ``actor``'s modules and wraps them in :class:`ThrottleOffObstacles`;
+    ``on=False`` returns ``actor`` itself. Its ``state_dict`` has other keys than ``actor``'s:
+    checkpoints hold the unthrottled actor and ``actor_spec.throttle`` (:func:`unthrottle_actor`).
+    """
+    if not isinstance(on, bool):
+        raise ValueError(f"throttle must be true or false, got {on!r}")
+    if not on:
+        return actor
+    if isinstance(actor.module, ThrottleOffObstacles):
+        raise ValueError("throttle_actor: the actor is already throttled")
+    return TensorDictModule(
+        ThrottleOffObstacles(actor.module),
+        in_keys=list(actor.in_keys),
+        out_keys=list(actor.out_keys),
+    )
+
+
+def unthrottle_actor(actor: TensorDictModule) -> TensorDictModule:
+    """The actor inside :func:`throttle_actor`'s result; ``actor`` itself if it is not throttled."""
+    if not isinstance(actor.module, ThrottleOffObstacles):
+        return actor
+    return TensorDictModule(
+        actor.module.net, in_keys=list(actor.in_keys), out_keys=list(actor.out_keys)
+    )
 
 
 def make_qvalue(

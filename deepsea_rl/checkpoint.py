@@ -60,7 +60,7 @@ from typing import Any
 import torch
 from tensordict.nn import TensorDictModule
 
-from deepsea_rl.agent import make_actor, mirror_actor, unmirror_actor
+from deepsea_rl.agent import make_actor, mirror_actor, throttle_actor, unmirror_actor
 from deepsea_rl.train_config import is_mirror_mode
 
 __all__ = [
@@ -285,16 +285,21 @@ def actor_payload(
     action_dim: int = 4,
     tie_sides: bool = False,
     mirror: bool | str = False,
+    throttle: bool = False,
 ) -> dict[str, Any]:
     """The minimal checkpoint dict for ``actor`` (extend it with training state).
 
-    Holds the four required keys and ``run`` (:func:`run_facts` of ``config``).
+    Holds the four required keys and ``run`` (:func:`run_facts` of ``config``). ``throttle``
+    (``train.deploy_throttle``): ``actor`` is the unthrottled actor and loading it adds
+    :func:`~deepsea_rl.agent.throttle_actor`.
     """
     spec = {"obs_dim": obs_dim, "action_dim": action_dim, "hidden": list(hidden)}
     if tie_sides:  # absent = False: older checkpoints stay valid
         spec["tie_sides"] = True
     if mirror:
         spec["mirror"] = mirror
+    if throttle:
+        spec["throttle"] = True
     return {
         "format": FORMAT,
         "actor": {k: v.detach().cpu() for k, v in actor.state_dict().items()},
@@ -332,21 +337,28 @@ def load_actor(
     map_location: str | torch.device = "cpu",
     allow_unsafe: bool = False,
     deploy_mirror: bool | str | None = None,
+    deploy_throttle: bool | None = None,
 ) -> TensorDictModule:
     """Rebuild the deterministic actor of a checkpoint (``observation -> action``), in eval mode.
 
     ``deploy_mirror`` (``None`` = as saved): the trained actor deployed with this mirror instead
     (``train.deploy_mirror``: ``False``, ``True`` or ``"obstacle_free"``); refused for an actor
     trained with ``algo.actor_mirror``, whose inner network is no policy of its own.
+    ``deploy_throttle`` (``None`` = as saved): with or without full throttle off obstacles
+    (``train.deploy_throttle``).
     """
     if deploy_mirror is not None and not is_mirror_mode(deploy_mirror):
         raise ValueError(
             f"deploy_mirror must be false, true or obstacle_free, got {deploy_mirror!r}"
         )
+    if deploy_throttle is not None and not isinstance(deploy_throttle, bool):
+        raise ValueError(f"deploy_throttle must be null, true or false, got {deploy_throttle!r}")
     data = load_checkpoint(path, map_location, allow_unsafe=allow_unsafe)
-    actor = _actor_of(data, path)
+    actor = _actor_of(data, path)  # unthrottled
+    if deploy_throttle is None:
+        deploy_throttle = data["actor_spec"].get("throttle", False)
     if deploy_mirror is None:
-        return actor
+        return throttle_actor(actor, deploy_throttle).eval()
     trained = _section(data.get("config", {}), "algo").get("actor_mirror", False)
     if trained:
         raise CheckpointError(
@@ -354,11 +366,13 @@ def load_actor(
             f"{str(path)!r} was trained with algo.actor_mirror={trained}"
         )
     saved = data["actor_spec"].get("mirror", False)  # a mirror added at deployment, or none
-    return mirror_actor(unmirror_actor(actor, saved), deploy_mirror).eval()
+    actor = mirror_actor(unmirror_actor(actor, saved), deploy_mirror)
+    return throttle_actor(actor, deploy_throttle).eval()
 
 
 def _actor_of(data: Mapping[str, Any], path: str | Path) -> TensorDictModule:
-    """The actor of a loaded checkpoint dict as the file holds it (``path``: for messages)."""
+    """The actor of a loaded checkpoint dict as the file holds it (``path``: for messages),
+    without the throttle of ``actor_spec.throttle`` (that field is checked; callers add it)."""
     spec = data["actor_spec"]
     if not isinstance(spec, dict):
         raise CheckpointError(f"checkpoint {str(path)!r} actor_spec {spec!r} is no mapping")
@@ -382,6 +396,11 @@ def _actor_of(data: Mapping[str, Any], path: str | Path) -> TensorDictModule:
         raise CheckpointError(
             f"checkpoint {str(path)!r} actor_spec.mirror={mirror!r} is not true, false or "
             "'obstacle_free'"
+        )
+    throttled = spec.get("throttle", False)
+    if not isinstance(throttled, bool):
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} actor_spec.throttle={throttled!r} is no bool"
         )
     actor = make_actor(
         spec["obs_dim"], spec["action_dim"], tuple(spec["hidden"]), tie_sides=tie, mirror=mirror

@@ -234,20 +234,25 @@ def _is_torchscript(path: Path) -> bool:
     return any(n.endswith("/constants.pkl") or n == "constants.pkl" for n in names)
 
 
-def _load_file(path: Path, allow_unsafe: bool = False, deploy_mirror: Any = None) -> nn.Module:
+def _load_file(
+    path: Path, allow_unsafe: bool = False, deploy_mirror: Any = None, deploy_throttle: Any = None
+) -> nn.Module:
     """A checkpoint or exported actor file -> policy module (``CheckpointError`` if neither).
 
     ``deploy_mirror`` (checkpoints only; ``None`` = as saved): deploy the trained actor with
     this mirror instead (``train.deploy_mirror``), e.g. ``obstacle_free`` for an older run.
+    ``deploy_throttle`` (the same): with or without full throttle off obstacles
+    (``train.deploy_throttle``).
     """
     path = resolve_policy_checkpoint(path)  # a file, or a run dir's best.pt (else final/last)
 
     def no_mirror() -> None:
-        if deploy_mirror is not None:
-            raise PolicyError(
-                f"deploy_mirror={deploy_mirror} applies to a checkpoint's actor, not to the "
-                f"exported module {str(path)!r}"
-            )
+        for key, value in (("deploy_mirror", deploy_mirror), ("deploy_throttle", deploy_throttle)):
+            if value is not None:
+                raise PolicyError(
+                    f"{key}={value} applies to a checkpoint's actor, not to the "
+                    f"exported module {str(path)!r}"
+                )
 
     if path.suffix == ".pt2":
         no_mirror()
@@ -290,10 +295,15 @@ def _load_file(path: Path, allow_unsafe: bool = False, deploy_mirror: Any = None
         return _finish(policy, {"name": path.stem, "kind": "exported", "path": str(path)})
     if isinstance(data, dict) and ("actor" in data or "format" in data):
         try:  # validates format and actor_spec; deploy_mirror: the trained actor re-deployed
-            actor = load_actor(path, allow_unsafe=allow_unsafe, deploy_mirror=deploy_mirror)
+            actor = load_actor(
+                path,
+                allow_unsafe=allow_unsafe,
+                deploy_mirror=deploy_mirror,
+                deploy_throttle=deploy_throttle,
+            )
         except CheckpointError:
             raise
-        except ValueError as exc:  # a bad deploy_mirror value
+        except ValueError as exc:  # a bad deploy_mirror / deploy_throttle value
             raise PolicyError(str(exc)) from None
         config = data.get("config")
         info = {
@@ -303,6 +313,7 @@ def _load_file(path: Path, allow_unsafe: bool = False, deploy_mirror: Any = None
             "format": FORMAT,
             "actor_spec": data.get("actor_spec"),
             "deploy_mirror": deploy_mirror,
+            "deploy_throttle": deploy_throttle,
             "config": _jsonable(config),
         }
         for key in ("episode", "episodes", "frames", "env_steps", "updates", "step"):
@@ -379,6 +390,7 @@ def load_policy(
                 Path(str(path)),
                 allow_unsafe=allow_unsafe or unsafe,
                 deploy_mirror=options.get("deploy_mirror"),
+                deploy_throttle=options.get("deploy_throttle"),
             )
         spec = name
     if isinstance(spec, Path):

@@ -212,6 +212,33 @@ class ObstacleFreeMirror(nn.Module):
         return torch.where(no_obstacle_detected(x), mirror_mean(y), y[0])
 
 
+class ThrottleOffObstacles(nn.Module):
+    """The actor ``net`` driven at full throttle while no obstacle is detected.
+
+    ``a' = a + (1 - max_k a_k)`` on the rows whose observation detects no obstacle (all four
+    track actions raised by the same amount until the largest is 1: the same differential
+    command, so about the same yaw rate, at the highest forward speed that keeps it), ``a``
+    elsewhere. ``a'`` stays in ``[-1, 1]`` for ``a`` in it. Row-wise and parameter-free: a
+    deployment transform (``train.deploy_throttle``), since Eq. 15 pays little for speed and
+    the learned actors drive below what the tracks give (docs/experiments.md, "Full throttle
+    off obstacles at deployment").
+    """
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        a = self.net(x)
+        return throttle_up(x, a)
+
+
+def throttle_up(obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """``action + (1 - max_k action_k)`` where ``obs`` detects no obstacle, ``action`` elsewhere."""
+    up = action + (1.0 - action.amax(dim=-1, keepdim=True))
+    return torch.where(no_obstacle_detected(obs), up, action)
+
+
 class FirstCriticTD3Loss(TD3Loss):
     """TorchRL's ``TD3Loss`` whose actor loss evaluates only the first critic.
 

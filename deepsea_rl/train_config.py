@@ -376,6 +376,7 @@ class TrainConfig:
     validate_every_frames: int | None = None
     deploy_actor: str = "online"
     deploy_mirror: bool | str = False
+    deploy_throttle: bool = False
     validation_snapshots: bool = False
     validation: ValidationSettings | Mapping[str, Any] | None = None
 
@@ -439,7 +440,7 @@ class TrainConfig:
             is_mirror_mode(self.deploy_mirror),
             f"train.deploy_mirror must be false, true or obstacle_free, got {self.deploy_mirror!r}",
         )
-        for key in ("progress", "save_buffer", "export", "validation_snapshots"):
+        for key in ("progress", "save_buffer", "export", "deploy_throttle", "validation_snapshots"):
             v = getattr(self, key)
             _need(isinstance(v, bool), f"train.{key} must be true or false, got {v!r}")
         ck_frames, ck_min = self.checkpoint_every_frames, self.checkpoint_every_minutes

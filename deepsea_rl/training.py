@@ -54,6 +54,8 @@ from deepsea_rl.agent import (
     make_update_fn,
     mirror_actor,
     target_actor_state,
+    throttle_actor,
+    unthrottle_actor,
 )
 from deepsea_rl.checkpoint import (
     CheckpointError,
@@ -566,6 +568,8 @@ class _Trainer:
         self._deploy_mirror = False if algo.actor_mirror else train_cfg.deploy_mirror
         base = self.comp.actor if self._deployed is None else self._deployed
         self._deployed_view = mirror_actor(base, self._deploy_mirror)
+        # train.deploy_throttle: ... and driven at full throttle while no obstacle is detected
+        self._deployed_view = throttle_actor(self._deployed_view, train_cfg.deploy_throttle)
         self.resumed_from: str | None = None
         if cfg.get("resume"):
             self._resume(cfg["resume"])
@@ -585,7 +589,8 @@ class _Trainer:
     def deployed_actor(self) -> torch.nn.Module:
         """The actor a user gets (``train.deploy_actor``): the online actor, or a copy holding
         the TD3 target actor's weights (its Polyak average, rate ``algo.tau``), refreshed now;
-        with ``train.deploy_mirror`` made left-right equivariant (:func:`mirror_actor`)."""
+        with ``train.deploy_mirror`` made left-right equivariant (:func:`mirror_actor`) and with
+        ``train.deploy_throttle`` at full throttle off obstacles (:func:`throttle_actor`)."""
         if self._deployed is not None:
             self._deployed.load_state_dict(target_actor_state(self.comp.loss))
         return self._deployed_view
@@ -634,12 +639,13 @@ class _Trainer:
             actor = mirror_actor(actor, self._deploy_mirror)
         else:
             raise ValueError(f"payload(which=...) must be online or target, got {which!r}")
-        data = actor_payload(
-            actor,
+        data = actor_payload(  # the file holds the unthrottled weights and actor_spec.throttle
+            unthrottle_actor(actor),
             list(self.algo.actor_hidden),
             self.cfg,
             tie_sides=self.algo.actor_tie_sides,
             mirror=self._deploy_mirror or self.algo.actor_mirror,
+            throttle=self.train.deploy_throttle,
         )
         data.update(
             deployed_actor=which,

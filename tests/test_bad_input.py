@@ -598,6 +598,7 @@ TRAIN_CASES = [  # (overrides, pattern); {name} = a file of the `files` fixture
     ("train.validate_every_frames=-5", r"validate_every_frames.*-5"),
     ("train.progress=maybe", r"progress.*'maybe'"),
     ("train.save_buffer=maybe", r"save_buffer.*'maybe'"),
+    ("train.deploy_throttle=maybe", r"deploy_throttle.*'maybe'"),
 ]
 
 
@@ -631,6 +632,8 @@ EVAL_CASES = [  # (overrides, pattern); policy=straight unless a policy / checkp
     ("test.directions_deg=abc", r"directions_deg.*'abc'"),
     ("test.max_batch=0", r"max_batch.*0"),
     ("test.env_compile=maybe", r"env_compile.*'maybe'"),
+    ("deploy_throttle=true", r"deploy_throttle=True.*policy='straight'"),
+    ("checkpoint={root}/good.pt,deploy_throttle=maybe", r"deploy_throttle.*'maybe'"),
     ("test.position_jitter=nan", r"position_jitter.*nan"),
     ("test.heading_jitter_deg=-1", r"heading_jitter_deg.*-1"),
     ("test.repeat_runs=0", r"repeat_runs.*0"),

@@ -62,8 +62,8 @@ def _policy_spec(cfg: Mapping[str, Any]) -> Any:
     checkpoint = cfg.get("checkpoint")
     policy = cfg.get("policy")
     name = policy.get("name") if isinstance(policy, Mapping) else policy
-    mirror = cfg.get("deploy_mirror")  # None = the actor as its checkpoint holds it
-    extra = {} if mirror is None else {"deploy_mirror": mirror}
+    # None = the actor as its checkpoint holds it
+    extra = {k: cfg[k] for k in ("deploy_mirror", "deploy_throttle") if cfg.get(k) is not None}
     if checkpoint not in (None, ""):
         if name not in (None, "checkpoint"):
             raise EvaluationError(
@@ -82,9 +82,9 @@ def _policy_spec(cfg: Mapping[str, Any]) -> Any:
                 "no policy to evaluate: pass checkpoint=PATH, or policy=straight / policy=classical"
             )
         return {**policy, **extra} if isinstance(policy, Mapping) else policy
-    if mirror is not None:
+    for key, value in extra.items():
         raise EvaluationError(
-            f"deploy_mirror={mirror} applies to a checkpoint's actor, not to policy={name!r}"
+            f"{key}={value} applies to a checkpoint's actor, not to policy={name!r}"
         )
     return policy
 

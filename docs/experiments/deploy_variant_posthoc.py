@@ -24,8 +24,9 @@ side the faster one's action (``max(a_L1, a_L2)``, ``max(a_R1, a_R2)``), then sh
 ``throttle`` does: the slower track of a side no longer holds the speed down.
 
 Every ``evaluate.py`` protocol then runs on it (500 trials, seed 0, no figures or rollouts)
-into ``OUT_DIR``. Neither is adopted (docs/experiments.md, "Where the path speed goes" and
-"Fading the mirror out in bends").
+into ``OUT_DIR``. ``throttle`` is now ``train.deploy_throttle`` (``evaluate.py
+deploy_throttle=true`` gives the same actor); the others are not adopted
+(docs/experiments.md, "Where the path speed goes" and "Fading the mirror out in bends").
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from deepsea_rl.td3_parts import (
     no_obstacle_detected,
     swap_tracks_action,
     swap_tracks_observation,
+    throttle_up,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -88,12 +90,11 @@ class ThrottleUp(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         a = self.net(x)
-        up = a
-        if self.sides:  # order L1 L2 R1 R2
-            left = up[..., 0:2].amax(dim=-1, keepdim=True)
-            right = up[..., 2:4].amax(dim=-1, keepdim=True)
-            up = torch.cat((left, left, right, right), dim=-1)
-        up = up + (1.0 - up.amax(dim=-1, keepdim=True))
+        if not self.sides:
+            return throttle_up(x, a)  # what train.deploy_throttle deploys
+        left = a[..., 0:2].amax(dim=-1, keepdim=True)  # order L1 L2 R1 R2
+        right = a[..., 2:4].amax(dim=-1, keepdim=True)
+        up = throttle_up(x, torch.cat((left, left, right, right), dim=-1))
         return torch.where(no_obstacle_detected(x), up, a)
 
 

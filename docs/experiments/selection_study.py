@@ -95,10 +95,12 @@ def validate_run(
     actors=("online", "target"),
     only_100k: bool = False,
     mirror: bool | str | None = None,
+    throttle: bool | None = None,
 ) -> list[dict]:
     """Validation rows of every snapshot of ``run`` (``actors``), in frame order; cached in
-    ``cache`` (a CSV that a rerun reads instead of validating again). ``mirror``: each
-    snapshot re-deployed with that ``deploy_mirror`` (``None``: as saved).
+    ``cache`` (a CSV that a rerun reads instead of validating again). ``mirror`` / ``throttle``:
+    each snapshot re-deployed with that ``deploy_mirror`` / ``deploy_throttle`` (``None``: as
+    saved).
 
     The set is the run's ``train.validation`` with ``overrides`` (e.g. ``{"roe": 384}``) and
     with ``deviation_weight`` 0, so ``score`` is the base score the rules build on. Stored rows
@@ -123,8 +125,10 @@ def validate_run(
             continue
         for actor in actors:
             file = run / "checkpoints" / "validation" / f"{frames:010d}_{actor}.pt"
-            m = run_validation(load_actor(file, deploy_mirror=mirror), vset)
-            stored = load_checkpoint(file).get("validation") if own and mirror is None else None
+            actor_ = load_actor(file, deploy_mirror=mirror, deploy_throttle=throttle)
+            m = run_validation(actor_, vset)
+            as_saved = mirror is None and throttle is None
+            stored = load_checkpoint(file).get("validation") if own and as_saved else None
             if stored is not None and abs(stored["score"] - m["score"]) > 1e-5:
                 raise SystemExit(f"{file}: stored score {stored['score']} != {m['score']}")
             rows.append({"run": run.name, "actor": actor, "frames": frames, "index": i, **m})
@@ -151,16 +155,17 @@ def pick(rows: list[dict], pools=("online", "target", "either")) -> list[dict]:
 
 
 def evaluate(
-    run: Path, frames: int, actor: str, out: Path, trials: int, mirror: str | None = None
+    run: Path, frames: int, actor: str, out: Path, trials: int, deploy: list[str] | None = None
 ) -> dict:
-    """``evaluate.py`` on one snapshot (cached: an existing ``metrics.json`` is reused)."""
+    """``evaluate.py`` on one snapshot (cached: an existing ``metrics.json`` is reused);
+    ``deploy``: its overrides, e.g. ``["deploy_throttle=true"]``."""
     dest = out / run.name / f"{frames:010d}_{actor}"
     if not (dest / "metrics.json").exists():
         ck = run / "checkpoints" / "validation" / f"{frames:010d}_{actor}.pt"
         cmd = [
             sys.executable, str(ROOT / "evaluate.py"), f"checkpoint={ck}", f"trials={trials}",
             "seed=0", "progress=false", f"hydra.run.dir={dest}",
-        ] + ([] if mirror is None else [f"deploy_mirror={mirror}"])  # fmt: skip
+        ] + list(deploy or [])  # fmt: skip
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
     return json.loads((dest / "metrics.json").read_text())
 
@@ -210,6 +215,13 @@ def main() -> None:
         "(train.deploy_mirror; default: as saved)",
     )
     ap.add_argument(
+        "--deploy-throttle",
+        choices=["false", "true"],
+        default=None,
+        help="validate and evaluate every snapshot with (true) or without (false) full "
+        "throttle off obstacles (train.deploy_throttle; default: as saved)",
+    )
+    ap.add_argument(
         "--only-100k", action="store_true", help="only snapshots at multiples of 100 k frames"
     )
     args = ap.parse_args()
@@ -220,6 +232,9 @@ def main() -> None:
             raise SystemExit(f"--validation takes GROUP=N items, got {item!r}")
         overrides[key] = int(val)
     mirror = {"false": False, "true": True}.get(args.deploy_mirror, args.deploy_mirror)
+    throttle = None if args.deploy_throttle is None else args.deploy_throttle == "true"
+    given = (("mirror", args.deploy_mirror), ("throttle", args.deploy_throttle))
+    deploy = [f"deploy_{k}={v}" for k, v in given if v is not None]
     actors = ("online",) if args.online_only else ("online", "target")
     pools = ("online",) if args.online_only else ("online", "target", "either")
     torch.set_num_threads(1)
@@ -234,12 +249,13 @@ def main() -> None:
             actors,
             args.only_100k,
             mirror,
+            throttle,
         )
         all_rows += rows
         for r in pick(rows, pools):
             if r["rule"] not in args.rules:
                 continue
-            m = evaluate(run, r["frames"], r["actor"], args.out, args.trials, args.deploy_mirror)
+            m = evaluate(run, r["frames"], r["actor"], args.out, args.trials, deploy)
             res = {"run": run.name, "pool": r["pool"], "rule": r["rule"], "actor": r["actor"]}
             res |= {"frames": r["frames"], "val_score": round(r["score"], 4)}
             met = 0
