@@ -112,12 +112,17 @@ def test_deploy_mirror_leaves_training_identical_and_files_hold_the_mirrored_act
     x = torch.cat([_obs(), _obs(free=False)])
     assert torch.equal(_act(g, x), _act(mirror_actor(f, "obstacle_free"), x))
     assert not torch.equal(_act(g, x), _act(f, x))  # the mirror changes the actor
-    lines = (mirrored / "validation.csv").read_text().splitlines()
+    assert_last_validation_scored(mirrored, g)
+
+
+def assert_last_validation_scored(run: Path, actor) -> None:
+    """The last ``validation.csv`` score of ``run`` is ``actor``'s on the run's own set."""
+    lines = (run / "validation.csv").read_text().splitlines()
     header, row = lines[0].split(","), lines[-1].split(",")
-    cfg = OmegaConf.load(mirrored / "resolved_config.yaml")
+    cfg = OmegaConf.load(run / "resolved_config.yaml")
     vset = build_validation_set(cfg.train.validation, _env_config(cfg))
     score = float(row[header.index("score")])
-    assert score == pytest.approx(run_validation(g, vset)["score"], rel=1e-5)  # g was scored
+    assert score == pytest.approx(run_validation(actor, vset)["score"], rel=1e-5)
 
 
 def test_evaluate_deploy_mirror_redeploys_a_checkpoint(runs):

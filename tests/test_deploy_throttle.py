@@ -4,15 +4,12 @@ from __future__ import annotations
 
 import pytest
 import torch
-from omegaconf import OmegaConf
-from test_deploy_mirror import _act, _obs, _run
+from test_deploy_mirror import _act, _obs, _run, assert_last_validation_scored
 
 from deepsea_rl.agent import make_actor, mirror_actor, throttle_actor, unthrottle_actor
 from deepsea_rl.checkpoint import CheckpointError, load_actor, load_checkpoint
 from deepsea_rl.policies import PolicyError, load_policy
 from deepsea_rl.td3_parts import throttle_up
-from deepsea_rl.training import _env_config
-from deepsea_rl.validation import build_validation_set, run_validation
 
 
 def test_throttle_up_shifts_free_rows_to_a_top_action_of_one_and_keeps_obstacle_rows() -> None:
@@ -63,12 +60,7 @@ def test_deploy_throttle_leaves_training_identical_and_files_hold_the_throttled_
     x = torch.cat([_obs(), _obs(free=False)])
     assert torch.equal(_act(g, x), throttle_up(x, _act(f, x)))
     assert not torch.equal(_act(g, x), _act(f, x))
-    lines = (throttled / "validation.csv").read_text().splitlines()
-    header, row = lines[0].split(","), lines[-1].split(",")
-    cfg = OmegaConf.load(throttled / "resolved_config.yaml")
-    vset = build_validation_set(cfg.train.validation, _env_config(cfg))
-    score = float(row[header.index("score")])
-    assert score == pytest.approx(run_validation(g, vset)["score"], rel=1e-5)  # g was scored
+    assert_last_validation_scored(throttled, g)  # g, the throttled actor, was scored
 
 
 def test_evaluate_deploy_throttle_redeploys_a_checkpoint(runs):
