@@ -48,7 +48,7 @@ train:
   # actions raised equally until the largest is 1, a' = a + (1 - max a) (same steering
   # differential, top forward speed; training untouched). Post hoc on 10 near-default actors:
   # straight 0.749 -> 0.774 m/s, faster on every actor, obstacle rows unchanged (docs/experiments.md)
-  deploy_throttle: false
+  deploy_throttle: true
   # true: at every validation save both actors as checkpoints/validation/<frames>_{online,target}.pt
   # (actor-only; each loads in evaluate.py), to compare them or re-select a checkpoint later
   validation_snapshots: false

@@ -83,6 +83,7 @@ def _run(tmp: Path, *overrides: str) -> Path:
                 "train.validate_every_frames=320",
                 f"train.validation={VAL}",
                 "train.export=false",
+                "train.deploy_throttle=false",  # the mirror alone (throttle: test_deploy_throttle)
                 *overrides,
             ],
         )

@@ -4,6 +4,7 @@
     python docs/experiments/deploy_variant_posthoc.py bend CHECKPOINT OUT_DIR --bearing 0.3 0.6
     python docs/experiments/deploy_variant_posthoc.py throttle CHECKPOINT OUT_DIR
     python docs/experiments/deploy_variant_posthoc.py throttle_sides CHECKPOINT OUT_DIR
+    python docs/experiments/deploy_variant_posthoc.py throttle_mean CHECKPOINT OUT_DIR
 
 ``swap``: the front and rear track of a side are interchangeable in the model
 (``deepsea_rl.td3_parts.swap_tracks_observation``), so ``π'(s) = (π(s) + T π(T s)) / 2``
@@ -22,6 +23,8 @@ command (so about the same yaw rate), the highest forward speed that keeps it; w
 obstacle in range the action is unchanged. ``throttle_sides`` first gives both tracks of a
 side the faster one's action (``max(a_L1, a_L2)``, ``max(a_R1, a_R2)``), then shifts as
 ``throttle`` does: the slower track of a side no longer holds the speed down.
+``throttle_mean`` gives both tracks of a side their mean action instead (the sum per side, and
+so the differential between the sides, is kept), then shifts as ``throttle`` does.
 
 Every ``evaluate.py`` protocol then runs on it (500 trials, seed 0, no figures or rollouts)
 into ``OUT_DIR``. ``throttle`` is now ``train.deploy_throttle`` (``evaluate.py
@@ -82,9 +85,10 @@ class BendGate(nn.Module):
 
 class ThrottleUp(nn.Module):
     """``a + (1 - max_k a_k)`` on the rows that detect no obstacle, ``a`` elsewhere; with
-    ``sides`` each side's two tracks first take the larger of their two actions."""
+    ``sides="max"`` (``"mean"``) each side's two tracks first take the larger (the mean) of
+    their two actions."""
 
-    def __init__(self, net: nn.Module, sides: bool = False) -> None:
+    def __init__(self, net: nn.Module, sides: str | None = None) -> None:
         super().__init__()
         self.net, self.sides = net, sides
 
@@ -92,15 +96,18 @@ class ThrottleUp(nn.Module):
         a = self.net(x)
         if not self.sides:
             return throttle_up(x, a)  # what train.deploy_throttle deploys
-        left = a[..., 0:2].amax(dim=-1, keepdim=True)  # order L1 L2 R1 R2
-        right = a[..., 2:4].amax(dim=-1, keepdim=True)
+        per_side = a.unflatten(-1, (2, 2))  # order L1 L2 R1 R2
+        per_side = per_side.amax(-1) if self.sides == "max" else per_side.mean(-1)
+        left, right = per_side[..., 0:1], per_side[..., 1:2]
         up = throttle_up(x, torch.cat((left, left, right, right), dim=-1))
         return torch.where(no_obstacle_detected(x), up, a)
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("variant", choices=("swap", "bend", "throttle", "throttle_sides"))
+    p.add_argument(
+        "variant", choices=("swap", "bend", "throttle", "throttle_sides", "throttle_mean")
+    )
     p.add_argument("checkpoint", type=Path)
     p.add_argument("out", type=Path)
     p.add_argument("--bearing", type=float, nargs=2, default=(0.3, 0.6), metavar=("LO", "HI"))
@@ -110,8 +117,9 @@ def main() -> None:
     inner = next(m for m in policy.modules() if isinstance(m, TensorDictModule))
     if args.variant == "swap":
         inner.module = TrackSwapMean(inner.module)
-    elif args.variant in ("throttle", "throttle_sides"):
-        inner.module = ThrottleUp(inner.module, sides=args.variant == "throttle_sides")
+    elif args.variant.startswith("throttle"):
+        sides = {"throttle_sides": "max", "throttle_mean": "mean"}.get(args.variant)
+        inner.module = ThrottleUp(inner.module, sides=sides)
     else:
         seq = inner.module
         if not (isinstance(seq, nn.Sequential) and isinstance(seq[0], ObstacleFreeMirror)):

@@ -268,6 +268,8 @@ def main() -> None:
             print(",".join(str(v) for v in res.values()), flush=True)
     print_summary(table)
     for name, data in (("validation_rows.csv", all_rows), ("selection.csv", table)):
+        if not data:  # e.g. --rules with no rule: validation rows only
+            continue
         with (args.out / name).open("w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(data[0]))
             w.writeheader()
