@@ -5,6 +5,7 @@
     python docs/experiments/deploy_variant_posthoc.py throttle CHECKPOINT OUT_DIR
     python docs/experiments/deploy_variant_posthoc.py throttle_sides CHECKPOINT OUT_DIR
     python docs/experiments/deploy_variant_posthoc.py throttle_mean CHECKPOINT OUT_DIR
+    python docs/experiments/deploy_variant_posthoc.py throttle_mean_gated CK OUT --bearing 0.1 0.3
 
 ``swap``: the front and rear track of a side are interchangeable in the model
 (``deepsea_rl.td3_parts.swap_tracks_observation``), so ``π'(s) = (π(s) + T π(T s)) / 2``
@@ -24,7 +25,10 @@ obstacle in range the action is unchanged. ``throttle_sides`` first gives both t
 side the faster one's action (``max(a_L1, a_L2)``, ``max(a_R1, a_R2)``), then shifts as
 ``throttle`` does: the slower track of a side no longer holds the speed down.
 ``throttle_mean`` gives both tracks of a side their mean action instead (the sum per side, and
-so the differential between the sides, is kept), then shifts as ``throttle`` does.
+so the differential between the sides, is kept), then shifts as ``throttle`` does;
+``throttle_mean_gated`` balances only by the weight ``w`` of ``bend`` (``a_bal = a + w (mean
+- a)``, full where ``|φ_RT| <= lo``, none beyond ``hi``), so the actor keeps its per-track
+steering in bends.
 
 Every ``evaluate.py`` protocol then runs on it (500 trials, seed 0, no figures or rollouts)
 into ``OUT_DIR``. ``throttle`` is now ``train.deploy_throttle`` (``evaluate.py
@@ -88,9 +92,11 @@ class ThrottleUp(nn.Module):
     ``sides="max"`` (``"mean"``) each side's two tracks first take the larger (the mean) of
     their two actions."""
 
-    def __init__(self, net: nn.Module, sides: str | None = None) -> None:
+    def __init__(
+        self, net: nn.Module, sides: str | None = None, gate: tuple[float, float] | None = None
+    ) -> None:
         super().__init__()
-        self.net, self.sides = net, sides
+        self.net, self.sides, self.gate = net, sides, gate
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         a = self.net(x)
@@ -99,14 +105,27 @@ class ThrottleUp(nn.Module):
         per_side = a.unflatten(-1, (2, 2))  # order L1 L2 R1 R2
         per_side = per_side.amax(-1) if self.sides == "max" else per_side.mean(-1)
         left, right = per_side[..., 0:1], per_side[..., 1:2]
-        up = throttle_up(x, torch.cat((left, left, right, right), dim=-1))
+        balanced = torch.cat((left, left, right, right), dim=-1)
+        if self.gate is not None:  # the bend gate's weight on the observed bearing
+            lo, hi = self.gate
+            w = ((hi - (x[..., 2:3] * math.pi).abs()) / (hi - lo)).clamp(0.0, 1.0)
+            balanced = a + w * (balanced - a)
+        up = throttle_up(x, balanced)
         return torch.where(no_obstacle_detected(x), up, a)
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument(
-        "variant", choices=("swap", "bend", "throttle", "throttle_sides", "throttle_mean")
+        "variant",
+        choices=(
+            "swap",
+            "bend",
+            "throttle",
+            "throttle_sides",
+            "throttle_mean",
+            "throttle_mean_gated",
+        ),
     )
     p.add_argument("checkpoint", type=Path)
     p.add_argument("out", type=Path)
@@ -118,8 +137,12 @@ def main() -> None:
     if args.variant == "swap":
         inner.module = TrackSwapMean(inner.module)
     elif args.variant.startswith("throttle"):
-        sides = {"throttle_sides": "max", "throttle_mean": "mean"}.get(args.variant)
-        inner.module = ThrottleUp(inner.module, sides=sides)
+        sides = {"throttle_sides": "max"}.get(args.variant, "mean")
+        sides = None if args.variant == "throttle" else sides
+        gate = tuple(args.bearing) if args.variant == "throttle_mean_gated" else None
+        if gate is not None and not 0.0 <= gate[0] < gate[1]:
+            raise SystemExit(f"--bearing needs 0 <= lo < hi (rad), got {gate[0]}, {gate[1]}")
+        inner.module = ThrottleUp(inner.module, sides=sides, gate=gate)
     else:
         seq = inner.module
         if not (isinstance(seq, nn.Sequential) and isinstance(seq[0], ObstacleFreeMirror)):
