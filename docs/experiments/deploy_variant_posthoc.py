@@ -71,20 +71,29 @@ class TrackSwapMean(nn.Module):
         return 0.5 * (self.net(x) + swap_tracks_action(self.net(swap_tracks_observation(x))))
 
 
+def check_bearing(lo: float, hi: float) -> tuple[float, float]:
+    """``(lo, hi)`` of ``--bearing`` (rad) if ``0 <= lo < hi``; else exit naming them."""
+    if not 0.0 <= lo < hi:
+        raise SystemExit(f"--bearing needs 0 <= lo < hi (rad), got {lo}, {hi}")
+    return lo, hi
+
+
+def bend_weight(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
+    """``[..., 1]``: 1 while ``|φ_RT| <= lo``, falling to 0 at ``hi`` (rad)."""
+    phi = (x[..., 2:3] * math.pi).abs()  # the observation holds phi_RT / pi
+    return ((hi - phi) / (hi - lo)).clamp(0.0, 1.0)
+
+
 class BendGate(nn.Module):
     """``f + w (mirror(f) - f)``, ``w`` falling from 1 to 0 as ``|φ_RT|`` goes ``lo -> hi``."""
 
     def __init__(self, mirrored: ObstacleFreeMirror, lo: float, hi: float) -> None:
         super().__init__()
-        if not 0.0 <= lo < hi:
-            raise SystemExit(f"--bearing needs 0 <= lo < hi (rad), got {lo}, {hi}")
-        self.mirrored, self.lo, self.hi = mirrored, lo, hi
+        self.mirrored, (self.lo, self.hi) = mirrored, check_bearing(lo, hi)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         a_m, a_f = self.mirrored(x), self.mirrored.net(x)
-        phi = (x[..., 2:3] * math.pi).abs()  # the observation holds phi_RT / pi
-        w = ((self.hi - phi) / (self.hi - self.lo)).clamp(0.0, 1.0)
-        return a_f + w * (a_m - a_f)
+        return a_f + bend_weight(x, self.lo, self.hi) * (a_m - a_f)
 
 
 class ThrottleUp(nn.Module):
@@ -107,9 +116,7 @@ class ThrottleUp(nn.Module):
         left, right = per_side[..., 0:1], per_side[..., 1:2]
         balanced = torch.cat((left, left, right, right), dim=-1)
         if self.gate is not None:  # the bend gate's weight on the observed bearing
-            lo, hi = self.gate
-            w = ((hi - (x[..., 2:3] * math.pi).abs()) / (hi - lo)).clamp(0.0, 1.0)
-            balanced = a + w * (balanced - a)
+            balanced = a + bend_weight(x, *self.gate) * (balanced - a)
         up = throttle_up(x, balanced)
         return torch.where(no_obstacle_detected(x), up, a)
 
@@ -137,11 +144,8 @@ def main() -> None:
     if args.variant == "swap":
         inner.module = TrackSwapMean(inner.module)
     elif args.variant.startswith("throttle"):
-        sides = {"throttle_sides": "max"}.get(args.variant, "mean")
-        sides = None if args.variant == "throttle" else sides
-        gate = tuple(args.bearing) if args.variant == "throttle_mean_gated" else None
-        if gate is not None and not 0.0 <= gate[0] < gate[1]:
-            raise SystemExit(f"--bearing needs 0 <= lo < hi (rad), got {gate[0]}, {gate[1]}")
+        sides = {"throttle": None, "throttle_sides": "max"}.get(args.variant, "mean")
+        gate = check_bearing(*args.bearing) if args.variant == "throttle_mean_gated" else None
         inner.module = ThrottleUp(inner.module, sides=sides, gate=gate)
     else:
         seq = inner.module
