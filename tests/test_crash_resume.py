@@ -111,19 +111,23 @@ def test_sigkill_then_resume_loses_at_most_one_interval(tmp_path, moment):
     if moment == "during_write":
         print(f"temp file seen: {hit}, left by the kill: {list(ck.glob('.last.pt.tmp*'))}")
     reached = _logged_frames(run)
-    if moment == "truncated_last":  # e.g. a copy of the run dir that stopped half way
+    # a kill between save_checkpoint's two renames leaves only last.prev.pt (documented
+    # fallback, with a warning); the random and during_write moments can land there
+    between_renames = not (ck / "last.pt").exists() and (ck / "last.prev.pt").is_file()
+    if between_renames:
+        print("the kill fell between the two renames: only last.prev.pt is left")
+    fallback = moment == "truncated_last" or between_renames
+    if moment == "truncated_last" and not between_renames:  # e.g. a copy stopped half way
         blob = (ck / "last.pt").read_bytes()
         (ck / "last.pt").write_bytes(blob[: len(blob) // 2])
-        expected_file = ck / "last.prev.pt"
-    else:
-        expected_file = ck / "last.pt"
-    with pytest.warns(UserWarning) if moment == "truncated_last" else _no_warning():
+    expected_file = ck / ("last.prev.pt" if fallback else "last.pt")
+    with pytest.warns(UserWarning) if fallback else _no_warning():
         used, data = load_training_checkpoint(run)
     assert used == expected_file
     start = data["training"]["counters"]["frames"]
     assert start >= INTERVAL and start % INTERVAL == 0
     lost = reached - start
-    bound = 2 * INTERVAL if moment == "truncated_last" else INTERVAL
+    bound = 2 * INTERVAL if fallback else INTERVAL
     print(f"{moment}: killed at >= {reached} frames, resumes at {start}: lost {lost}")
     assert 0 <= lost <= bound
 
@@ -138,7 +142,7 @@ def test_sigkill_then_resume_loses_at_most_one_interval(tmp_path, moment):
         timeout=300,
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    if moment == "truncated_last":
+    if fallback:
         assert "resuming from the previous complete checkpoint" in done.stderr
         assert "last.prev.pt" in done.stderr
     summary = json.loads((resumed / "summary.json").read_text())
