@@ -48,7 +48,10 @@ train:
   # actions raised equally until the largest is 1, a' = a + (1 - max a) (same steering
   # differential, top forward speed; training untouched). Post hoc on 10 near-default actors:
   # straight 0.749 -> 0.774 m/s, faster on every actor, obstacle rows unchanged (docs/experiments.md)
+  # balanced: first each side's two tracks moved to their mean action, fully while the bearing to
+  # the target |phi_RT| <= lo, fading to none at hi (deploy_balance_bearing), then full throttle
   deploy_throttle: true
+  deploy_balance_bearing: [0.1, 0.3]  # [lo, hi] (rad) of deploy_throttle=balanced
   # true: at every validation save both actors as checkpoints/validation/<frames>_{online,target}.pt
   # (actor-only; each loads in evaluate.py), to compare them or re-select a checkpoint later
   validation_snapshots: false

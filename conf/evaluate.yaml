@@ -13,7 +13,8 @@ allow_unsafe: false
 # (runs since train.deploy_mirror hold obstacle_free), false = the trained actor without it,
 # obstacle_free = mirrored where no obstacle is detected, true = everywhere
 deploy_mirror: null
-# re-deploy a checkpoint's actor with (true) or without (false) full throttle off obstacles
+# re-deploy a checkpoint's actor with (true) or without (false) full throttle off obstacles, or
+# with the side-balanced one (balanced; the file's bearing band, else [0.1, 0.3] rad)
 # (train.deploy_throttle): null = as saved
 deploy_throttle: null
 protocol: all  # all | straight | s_path | s_tight | obstacles | multidir | repeat; list or comma string

@@ -36,6 +36,7 @@ from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 from deepsea_rl.fast_td3 import FastTD3Update
 from deepsea_rl.keys import DONE, STEPS_TO_NEXT_OBS, TERMINAL
 from deepsea_rl.td3_parts import (
+    BALANCE_BEARING,
     FirstCriticTD3Loss,
     MirrorIn,
     MirrorOut,
@@ -43,6 +44,8 @@ from deepsea_rl.td3_parts import (
     ScaledTanh,
     ThrottleOffObstacles,
     TieSides,
+    check_bearing_band,
+    check_throttle_mode,
     no_obstacle_detected,
 )
 from deepsea_rl.train_config import (
@@ -201,21 +204,26 @@ def unmirror_actor(actor: TensorDictModule, mode: bool | str) -> TensorDictModul
     return TensorDictModule(inner, in_keys=list(actor.in_keys), out_keys=list(actor.out_keys))
 
 
-def throttle_actor(actor: TensorDictModule, on: bool = True) -> TensorDictModule:
+def throttle_actor(
+    actor: TensorDictModule,
+    mode: bool | str = True,
+    bearing: tuple[float, float] | list[float] = BALANCE_BEARING,
+) -> TensorDictModule:
     """``actor`` driven at full throttle while no obstacle is detected (``train.deploy_throttle``).
 
     The result shares ``actor``'s modules and wraps them in :class:`ThrottleOffObstacles`;
-    ``on=False`` returns ``actor`` itself. Its ``state_dict`` has other keys than ``actor``'s:
-    checkpoints hold the unthrottled actor and ``actor_spec.throttle`` (:func:`unthrottle_actor`).
+    ``mode=False`` returns ``actor`` itself, ``"balanced"`` side-balances first with the bearing
+    band ``bearing`` (``(lo, hi)``, rad; :func:`~deepsea_rl.td3_parts.balance_sides`). Its
+    ``state_dict`` has other keys than ``actor``'s: checkpoints hold the unthrottled actor and
+    ``actor_spec.throttle`` (:func:`unthrottle_actor`).
     """
-    if not isinstance(on, bool):
-        raise ValueError(f"throttle must be true or false, got {on!r}")
-    if not on:
+    if not check_throttle_mode(mode):
         return actor
     if isinstance(actor.module, ThrottleOffObstacles):
         raise ValueError("throttle_actor: the actor is already throttled")
+    balance = check_bearing_band(bearing) if mode == "balanced" else None
     return TensorDictModule(
-        ThrottleOffObstacles(actor.module),
+        ThrottleOffObstacles(actor.module, balance=balance),
         in_keys=list(actor.in_keys),
         out_keys=list(actor.out_keys),
     )

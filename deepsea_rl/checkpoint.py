@@ -61,6 +61,7 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from deepsea_rl.agent import make_actor, mirror_actor, throttle_actor, unmirror_actor
+from deepsea_rl.td3_parts import BALANCE_BEARING, check_bearing_band, check_throttle_mode
 from deepsea_rl.train_config import is_mirror_mode
 
 __all__ = [
@@ -285,21 +286,25 @@ def actor_payload(
     action_dim: int = 4,
     tie_sides: bool = False,
     mirror: bool | str = False,
-    throttle: bool = False,
+    throttle: bool | str = False,
+    balance_bearing: tuple[float, float] | list[float] = BALANCE_BEARING,
 ) -> dict[str, Any]:
     """The minimal checkpoint dict for ``actor`` (extend it with training state).
 
     Holds the four required keys and ``run`` (:func:`run_facts` of ``config``). ``throttle``
-    (``train.deploy_throttle``): ``actor`` is the unthrottled actor and loading it adds
-    :func:`~deepsea_rl.agent.throttle_actor`.
+    (``train.deploy_throttle``: false, true or ``"balanced"``): ``actor`` is the unthrottled
+    actor and loading it adds :func:`~deepsea_rl.agent.throttle_actor`; ``"balanced"`` also
+    stores ``balance_bearing`` (``train.deploy_balance_bearing``, rad).
     """
     spec = {"obs_dim": obs_dim, "action_dim": action_dim, "hidden": list(hidden)}
     if tie_sides:  # absent = False: older checkpoints stay valid
         spec["tie_sides"] = True
     if mirror:
         spec["mirror"] = mirror
-    if throttle:
-        spec["throttle"] = True
+    if check_throttle_mode(throttle):
+        spec["throttle"] = throttle
+    if throttle == "balanced":
+        spec["balance_bearing"] = list(check_bearing_band(balance_bearing))
     return {
         "format": FORMAT,
         "actor": {k: v.detach().cpu() for k, v in actor.state_dict().items()},
@@ -337,28 +342,39 @@ def load_actor(
     map_location: str | torch.device = "cpu",
     allow_unsafe: bool = False,
     deploy_mirror: bool | str | None = None,
-    deploy_throttle: bool | None = None,
+    deploy_throttle: bool | str | None = None,
 ) -> TensorDictModule:
     """Rebuild the deterministic actor of a checkpoint (``observation -> action``), in eval mode.
 
     ``deploy_mirror`` (``None`` = as saved): the trained actor deployed with this mirror instead
     (``train.deploy_mirror``: ``False``, ``True`` or ``"obstacle_free"``); refused for an actor
     trained with ``algo.actor_mirror``, whose inner network is no policy of its own.
-    ``deploy_throttle`` (``None`` = as saved): with or without full throttle off obstacles
-    (``train.deploy_throttle``).
+    ``deploy_throttle`` (``None`` = as saved): with (``True``), without (``False``) full throttle
+    off obstacles or with the side-balanced one (``"balanced"``, the file's
+    ``actor_spec.balance_bearing`` if it has one, else
+    :data:`~deepsea_rl.td3_parts.BALANCE_BEARING`) (``train.deploy_throttle``).
     """
     if deploy_mirror is not None and not is_mirror_mode(deploy_mirror):
         raise ValueError(
             f"deploy_mirror must be false, true or obstacle_free, got {deploy_mirror!r}"
         )
-    if deploy_throttle is not None and not isinstance(deploy_throttle, bool):
-        raise ValueError(f"deploy_throttle must be null, true or false, got {deploy_throttle!r}")
+    if not (deploy_throttle is None or isinstance(deploy_throttle, bool)) and (
+        deploy_throttle != "balanced"
+    ):
+        raise ValueError(
+            f"deploy_throttle must be null, true, false or balanced, got {deploy_throttle!r}"
+        )
     data = load_checkpoint(path, map_location, allow_unsafe=allow_unsafe)
     actor = _actor_of(data, path)  # unthrottled
     if deploy_throttle is None:
         deploy_throttle = data["actor_spec"].get("throttle", False)
+    bearing = data["actor_spec"].get("balance_bearing", BALANCE_BEARING)
+
+    def deployed(a: TensorDictModule) -> TensorDictModule:
+        return throttle_actor(a, deploy_throttle, bearing).eval()
+
     if deploy_mirror is None:
-        return throttle_actor(actor, deploy_throttle).eval()
+        return deployed(actor)
     trained = _section(data.get("config", {}), "algo").get("actor_mirror", False)
     if trained:
         raise CheckpointError(
@@ -366,8 +382,7 @@ def load_actor(
             f"{str(path)!r} was trained with algo.actor_mirror={trained}"
         )
     saved = data["actor_spec"].get("mirror", False)  # a mirror added at deployment, or none
-    actor = mirror_actor(unmirror_actor(actor, saved), deploy_mirror)
-    return throttle_actor(actor, deploy_throttle).eval()
+    return deployed(mirror_actor(unmirror_actor(actor, saved), deploy_mirror))
 
 
 def _actor_of(data: Mapping[str, Any], path: str | Path) -> TensorDictModule:
@@ -398,10 +413,19 @@ def _actor_of(data: Mapping[str, Any], path: str | Path) -> TensorDictModule:
             "'obstacle_free'"
         )
     throttled = spec.get("throttle", False)
-    if not isinstance(throttled, bool):
+    if not (isinstance(throttled, bool) or throttled == "balanced"):
         raise CheckpointError(
-            f"checkpoint {str(path)!r} actor_spec.throttle={throttled!r} is no bool"
+            f"checkpoint {str(path)!r} actor_spec.throttle={throttled!r} is not true, false or "
+            "'balanced'"
         )
+    if "balance_bearing" in spec:
+        try:
+            check_bearing_band(spec["balance_bearing"])
+        except ValueError:
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} actor_spec.balance_bearing="
+                f"{spec['balance_bearing']!r} is no [lo, hi] with 0 <= lo < hi (rad)"
+            ) from None
     actor = make_actor(
         spec["obs_dim"], spec["action_dim"], tuple(spec["hidden"]), tie_sides=tie, mirror=mirror
     )

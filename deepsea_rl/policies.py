@@ -241,8 +241,8 @@ def _load_file(
 
     ``deploy_mirror`` (checkpoints only; ``None`` = as saved): deploy the trained actor with
     this mirror instead (``train.deploy_mirror``), e.g. ``obstacle_free`` for an older run.
-    ``deploy_throttle`` (the same): with or without full throttle off obstacles
-    (``train.deploy_throttle``).
+    ``deploy_throttle`` (the same): with or without full throttle off obstacles, or the
+    side-balanced one (``"balanced"``; ``train.deploy_throttle``).
     """
     path = resolve_policy_checkpoint(path)  # a file, or a run dir's best.pt (else final/last)
 

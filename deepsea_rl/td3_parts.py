@@ -10,6 +10,8 @@ needs to recognise the pieces it re-implements. Everything is re-exported by
 
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict import TensorDictBase
 from torch import nn
@@ -21,7 +23,14 @@ __all__ = [
     "MirrorOut",
     "ObstacleFreeMirror",
     "ScaledTanh",
+    "BALANCE_BEARING",
+    "ThrottleOffObstacles",
     "TieSides",
+    "balance_sides",
+    "bend_weight",
+    "check_bearing_band",
+    "check_throttle_mode",
+    "full_throttle",
     "mirror_action",
     "mirror_mean",
     "mirror_observation",
@@ -31,6 +40,7 @@ __all__ = [
     "rows_forward",
     "swap_tracks_action",
     "swap_tracks_observation",
+    "throttle_up",
 ]
 
 
@@ -212,31 +222,83 @@ class ObstacleFreeMirror(nn.Module):
         return torch.where(no_obstacle_detected(x), mirror_mean(y), y[0])
 
 
+#: Bearing band ``(lo, hi)`` (rad, on ``|φ_RT|``) of the ``"balanced"`` throttle: each side's two
+#: tracks fully balanced while ``|φ_RT| <= lo``, not at all beyond ``hi`` (chosen before the
+#: 8-seed probe of docs/experiments.md, "The bend-gated side balance").
+BALANCE_BEARING: tuple[float, float] = (0.1, 0.3)
+
+
+def check_throttle_mode(mode: object) -> bool | str:
+    """``mode`` if it is a throttle mode (``False``, ``True``, ``"balanced"``); else ValueError."""
+    if isinstance(mode, bool) or mode == "balanced":
+        return mode  # type: ignore[return-value]
+    raise ValueError(f"throttle must be true, false or balanced, got {mode!r}")
+
+
+def check_bearing_band(band: object, what: str = "balance bearing") -> tuple[float, float]:
+    """``(lo, hi)`` (rad) if ``band`` is two numbers with ``0 <= lo < hi``; else ValueError."""
+    ok = isinstance(band, (list, tuple)) and len(band) == 2
+    ok = ok and all(isinstance(b, (int, float)) and not isinstance(b, bool) for b in band)
+    if not ok or not 0.0 <= band[0] < band[1]:  # type: ignore[index]
+        raise ValueError(f"{what} must be [lo, hi] with 0 <= lo < hi (rad), got {band!r}")
+    return float(band[0]), float(band[1])  # type: ignore[index]
+
+
+def bend_weight(obs: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
+    """``[..., 1]``: 1 while the observed ``|φ_RT| <= lo``, linearly down to 0 at ``hi`` (rad)."""
+    phi = (obs[..., 2:3] * math.pi).abs()  # the observation holds phi_RT / pi (SPEC §2.2)
+    return ((hi - phi) / (hi - lo)).clamp(0.0, 1.0)
+
+
+def balance_sides(obs: torch.Tensor, action: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
+    """Each side's two tracks moved toward their mean action by :func:`bend_weight`.
+
+    ``a + w (m - a)`` with ``m`` the per-side mean (order L1 L2 R1 R2): the sum per side, and so
+    the differential between the sides, is kept; full balance on straight stretches
+    (``|φ_RT| <= lo``), the actor's own per-track steering in bends (beyond ``hi``).
+    """
+    mean = action.unflatten(-1, (2, 2)).mean(-1).repeat_interleave(2, dim=-1)
+    return action + bend_weight(obs, lo, hi) * (mean - action)
+
+
 class ThrottleOffObstacles(nn.Module):
     """The actor ``net`` driven at full throttle while no obstacle is detected.
 
     ``a' = a + (1 - max_k a_k)`` on the rows whose observation detects no obstacle (all four
     track actions raised by the same amount until the largest is 1: the same differential
     command, so about the same yaw rate, at the highest forward speed that keeps it), ``a``
-    elsewhere. ``a'`` stays in ``[-1, 1]`` for ``a`` in it. Row-wise and parameter-free: a
-    deployment transform (``train.deploy_throttle``), since Eq. 15 pays little for speed and
-    the learned actors drive below what the tracks give (docs/experiments.md, "Full throttle
-    off obstacles at deployment").
+    elsewhere. ``a'`` stays in ``[-1, 1]`` for ``a`` in it. With ``balance=(lo, hi)`` (the
+    ``"balanced"`` mode) the free rows are first side-balanced (:func:`balance_sides`), so a slow
+    track no longer holds its side's speed down on straight stretches. Row-wise and
+    parameter-free: a deployment transform (``train.deploy_throttle``), since Eq. 15 pays little
+    for speed and the learned actors drive below what the tracks give (docs/experiments.md,
+    "Full throttle off obstacles at deployment").
     """
 
-    def __init__(self, net: nn.Module) -> None:
+    def __init__(self, net: nn.Module, balance: tuple[float, float] | None = None) -> None:
         super().__init__()
         self.net = net
+        self.balance = None if balance is None else check_bearing_band(balance)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         a = self.net(x)
-        return throttle_up(x, a)
+        if self.balance is None:
+            return throttle_up(x, a)
+        balanced = full_throttle(balance_sides(x, a, *self.balance))
+        return torch.where(no_obstacle_detected(x), balanced, a)
+
+    def extra_repr(self) -> str:
+        return "" if self.balance is None else f"balance={self.balance}"
+
+
+def full_throttle(action: torch.Tensor) -> torch.Tensor:
+    """``action + (1 - max_k action_k)``: every row shifted until its largest action is 1."""
+    return action + (1.0 - action.amax(dim=-1, keepdim=True))
 
 
 def throttle_up(obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
     """``action + (1 - max_k action_k)`` where ``obs`` detects no obstacle, ``action`` elsewhere."""
-    up = action + (1.0 - action.amax(dim=-1, keepdim=True))
-    return torch.where(no_obstacle_detected(obs), up, action)
+    return torch.where(no_obstacle_detected(obs), full_throttle(action), action)
 
 
 class FirstCriticTD3Loss(TD3Loss):

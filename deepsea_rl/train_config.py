@@ -376,7 +376,8 @@ class TrainConfig:
     validate_every_frames: int | None = None
     deploy_actor: str = "online"
     deploy_mirror: bool | str = False
-    deploy_throttle: bool = False
+    deploy_throttle: bool | str = False
+    deploy_balance_bearing: tuple[float, float] | list[float] = (0.1, 0.3)
     validation_snapshots: bool = False
     validation: ValidationSettings | Mapping[str, Any] | None = None
 
@@ -440,9 +441,20 @@ class TrainConfig:
             is_mirror_mode(self.deploy_mirror),
             f"train.deploy_mirror must be false, true or obstacle_free, got {self.deploy_mirror!r}",
         )
-        for key in ("progress", "save_buffer", "export", "deploy_throttle", "validation_snapshots"):
+        for key in ("progress", "save_buffer", "export", "validation_snapshots"):
             v = getattr(self, key)
             _need(isinstance(v, bool), f"train.{key} must be true or false, got {v!r}")
+        throttle = self.deploy_throttle
+        _need(
+            isinstance(throttle, bool) or throttle == "balanced",
+            f"train.deploy_throttle must be true, false or balanced, got {throttle!r}",
+        )
+        band = self.deploy_balance_bearing
+        ok = isinstance(band, (list, tuple)) and len(band) == 2 and all(_is_num(b) for b in band)
+        _need(
+            ok and 0 <= band[0] < band[1],
+            f"train.deploy_balance_bearing must be [lo, hi] with 0 <= lo < hi (rad), got {band!r}",
+        )
         ck_frames, ck_min = self.checkpoint_every_frames, self.checkpoint_every_minutes
         _need(
             ck_frames is None or (_is_int(ck_frames) and ck_frames >= 0),

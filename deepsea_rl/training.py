@@ -569,7 +569,9 @@ class _Trainer:
         base = self.comp.actor if self._deployed is None else self._deployed
         self._deployed_view = mirror_actor(base, self._deploy_mirror)
         # train.deploy_throttle: ... and driven at full throttle while no obstacle is detected
-        self._deployed_view = throttle_actor(self._deployed_view, train_cfg.deploy_throttle)
+        self._deployed_view = throttle_actor(
+            self._deployed_view, train_cfg.deploy_throttle, train_cfg.deploy_balance_bearing
+        )
         self.resumed_from: str | None = None
         if cfg.get("resume"):
             self._resume(cfg["resume"])
@@ -646,6 +648,7 @@ class _Trainer:
             tie_sides=self.algo.actor_tie_sides,
             mirror=self._deploy_mirror or self.algo.actor_mirror,
             throttle=self.train.deploy_throttle,
+            balance_bearing=self.train.deploy_balance_bearing,
         )
         data.update(
             deployed_actor=which,

@@ -599,6 +599,7 @@ TRAIN_CASES = [  # (overrides, pattern); {name} = a file of the `files` fixture
     ("train.progress=maybe", r"progress.*'maybe'"),
     ("train.save_buffer=maybe", r"save_buffer.*'maybe'"),
     ("train.deploy_throttle=maybe", r"deploy_throttle.*'maybe'"),
+    ("train.deploy_balance_bearing=[0.5]", r"deploy_balance_bearing.*\[0.5\]"),
 ]
 
 
@@ -634,6 +635,7 @@ EVAL_CASES = [  # (overrides, pattern); policy=straight unless a policy / checkp
     ("test.env_compile=maybe", r"env_compile.*'maybe'"),
     ("deploy_throttle=true", r"deploy_throttle=True.*policy='straight'"),
     ("checkpoint={root}/good.pt,deploy_throttle=maybe", r"deploy_throttle.*'maybe'"),
+    ("checkpoint={root}/good.pt,deploy_throttle=fast", r"true, false or balanced.*'fast'"),
     ("test.position_jitter=nan", r"position_jitter.*nan"),
     ("test.heading_jitter_deg=-1", r"heading_jitter_deg.*-1"),
     ("test.repeat_runs=0", r"repeat_runs.*0"),

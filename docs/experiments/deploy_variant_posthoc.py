@@ -28,7 +28,9 @@ side the faster one's action (``max(a_L1, a_L2)``, ``max(a_R1, a_R2)``), then sh
 so the differential between the sides, is kept), then shifts as ``throttle`` does;
 ``throttle_mean_gated`` balances only by the weight ``w`` of ``bend`` (``a_bal = a + w (mean
 - a)``, full where ``|φ_RT| <= lo``, none beyond ``hi``), so the actor keeps its per-track
-steering in bends.
+steering in bends: with ``--bearing 0.1 0.3`` on a ``deploy_throttle=true`` checkpoint it is
+the actor of ``train.deploy_throttle=balanced`` (``evaluate.py deploy_throttle=balanced``),
+up to float rounding.
 
 Every ``evaluate.py`` protocol then runs on it (500 trials, seed 0, no figures or rollouts)
 into ``OUT_DIR``. ``throttle`` is now ``train.deploy_throttle`` (``evaluate.py
@@ -39,7 +41,6 @@ deploy_throttle=true`` gives the same actor); the others are not adopted
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 import torch
@@ -51,6 +52,8 @@ from deepsea_rl.evaluation.run import run_evaluation
 from deepsea_rl.policies import load_policy
 from deepsea_rl.td3_parts import (
     ObstacleFreeMirror,
+    bend_weight,
+    check_bearing_band,
     no_obstacle_detected,
     swap_tracks_action,
     swap_tracks_observation,
@@ -73,15 +76,10 @@ class TrackSwapMean(nn.Module):
 
 def check_bearing(lo: float, hi: float) -> tuple[float, float]:
     """``(lo, hi)`` of ``--bearing`` (rad) if ``0 <= lo < hi``; else exit naming them."""
-    if not 0.0 <= lo < hi:
-        raise SystemExit(f"--bearing needs 0 <= lo < hi (rad), got {lo}, {hi}")
-    return lo, hi
-
-
-def bend_weight(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
-    """``[..., 1]``: 1 while ``|φ_RT| <= lo``, falling to 0 at ``hi`` (rad)."""
-    phi = (x[..., 2:3] * math.pi).abs()  # the observation holds phi_RT / pi
-    return ((hi - phi) / (hi - lo)).clamp(0.0, 1.0)
+    try:
+        return check_bearing_band((lo, hi), "--bearing")
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
 
 
 class BendGate(nn.Module):

@@ -95,7 +95,7 @@ def validate_run(
     actors=("online", "target"),
     only_100k: bool = False,
     mirror: bool | str | None = None,
-    throttle: bool | None = None,
+    throttle: bool | str | None = None,
 ) -> list[dict]:
     """Validation rows of every snapshot of ``run`` (``actors``), in frame order; cached in
     ``cache`` (a CSV that a rerun reads instead of validating again). ``mirror`` / ``throttle``:
@@ -216,10 +216,11 @@ def main() -> None:
     )
     ap.add_argument(
         "--deploy-throttle",
-        choices=["false", "true"],
+        choices=["false", "true", "balanced"],
         default=None,
         help="validate and evaluate every snapshot with (true) or without (false) full "
-        "throttle off obstacles (train.deploy_throttle; default: as saved)",
+        "throttle off obstacles, or the side-balanced one (balanced) "
+        "(train.deploy_throttle; default: as saved)",
     )
     ap.add_argument(
         "--only-100k", action="store_true", help="only snapshots at multiples of 100 k frames"
@@ -232,7 +233,7 @@ def main() -> None:
             raise SystemExit(f"--validation takes GROUP=N items, got {item!r}")
         overrides[key] = int(val)
     mirror = {"false": False, "true": True}.get(args.deploy_mirror, args.deploy_mirror)
-    throttle = None if args.deploy_throttle is None else args.deploy_throttle == "true"
+    throttle = {"false": False, "true": True}.get(args.deploy_throttle, args.deploy_throttle)
     given = (("mirror", args.deploy_mirror), ("throttle", args.deploy_throttle))
     deploy = [f"deploy_{k}={v}" for k, v in given if v is not None]
     actors = ("online",) if args.online_only else ("online", "target")
