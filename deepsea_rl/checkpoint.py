@@ -61,8 +61,8 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from deepsea_rl.agent import make_actor, mirror_actor, throttle_actor, unmirror_actor
-from deepsea_rl.td3_parts import BALANCE_BEARING, check_bearing_band, check_throttle_mode
-from deepsea_rl.train_config import is_mirror_mode
+from deepsea_rl.td3_parts import BALANCE_BEARING, check_throttle_mode
+from deepsea_rl.train_config import check_bearing_band, is_mirror_mode, is_throttle_mode
 
 __all__ = [
     "FORMAT",
@@ -358,9 +358,7 @@ def load_actor(
         raise ValueError(
             f"deploy_mirror must be false, true or obstacle_free, got {deploy_mirror!r}"
         )
-    if not (deploy_throttle is None or isinstance(deploy_throttle, bool)) and (
-        deploy_throttle != "balanced"
-    ):
+    if deploy_throttle is not None and not is_throttle_mode(deploy_throttle):
         raise ValueError(
             f"deploy_throttle must be null, true, false or balanced, got {deploy_throttle!r}"
         )
@@ -413,7 +411,7 @@ def _actor_of(data: Mapping[str, Any], path: str | Path) -> TensorDictModule:
             "'obstacle_free'"
         )
     throttled = spec.get("throttle", False)
-    if not (isinstance(throttled, bool) or throttled == "balanced"):
+    if not is_throttle_mode(throttled):
         raise CheckpointError(
             f"checkpoint {str(path)!r} actor_spec.throttle={throttled!r} is not true, false or "
             "'balanced'"

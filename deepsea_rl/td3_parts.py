@@ -17,6 +17,8 @@ from tensordict import TensorDictBase
 from torch import nn
 from torchrl.objectives import TD3Loss
 
+from deepsea_rl.train_config import BALANCE_BEARING, check_bearing_band, is_throttle_mode
+
 __all__ = [
     "FirstCriticTD3Loss",
     "MirrorIn",
@@ -222,26 +224,11 @@ class ObstacleFreeMirror(nn.Module):
         return torch.where(no_obstacle_detected(x), mirror_mean(y), y[0])
 
 
-#: Bearing band ``(lo, hi)`` (rad, on ``|φ_RT|``) of the ``"balanced"`` throttle: each side's two
-#: tracks fully balanced while ``|φ_RT| <= lo``, not at all beyond ``hi`` (chosen before the
-#: 8-seed probe of docs/experiments.md, "The bend-gated side balance").
-BALANCE_BEARING: tuple[float, float] = (0.1, 0.3)
-
-
 def check_throttle_mode(mode: object) -> bool | str:
     """``mode`` if it is a throttle mode (``False``, ``True``, ``"balanced"``); else ValueError."""
-    if isinstance(mode, bool) or mode == "balanced":
-        return mode  # type: ignore[return-value]
-    raise ValueError(f"throttle must be true, false or balanced, got {mode!r}")
-
-
-def check_bearing_band(band: object, what: str = "balance bearing") -> tuple[float, float]:
-    """``(lo, hi)`` (rad) if ``band`` is two numbers with ``0 <= lo < hi``; else ValueError."""
-    ok = isinstance(band, (list, tuple)) and len(band) == 2
-    ok = ok and all(isinstance(b, (int, float)) and not isinstance(b, bool) for b in band)
-    if not ok or not 0.0 <= band[0] < band[1]:  # type: ignore[index]
-        raise ValueError(f"{what} must be [lo, hi] with 0 <= lo < hi (rad), got {band!r}")
-    return float(band[0]), float(band[1])  # type: ignore[index]
+    if not is_throttle_mode(mode):
+        raise ValueError(f"throttle must be true, false or balanced, got {mode!r}")
+    return mode  # type: ignore[return-value]
 
 
 def bend_weight(obs: torch.Tensor, lo: float, hi: float) -> torch.Tensor:

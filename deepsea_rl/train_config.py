@@ -46,11 +46,31 @@ MIRROR_MODES = (False, True, "obstacle_free")
 MIRROR_SCOPES = ("all", "obstacle_free")
 #: ``train.deploy_actor`` choices: the online actor, or the TD3 target actor.
 DEPLOY_ACTORS = ("online", "target")
+#: ``train.deploy_throttle`` choices: off, full throttle off obstacles, the side-balanced one.
+THROTTLE_MODES = (False, True, "balanced")
+#: Bearing band ``(lo, hi)`` (rad, on ``|φ_RT|``) of the ``"balanced"`` throttle: each side's two
+#: tracks fully balanced while ``|φ_RT| <= lo``, not at all beyond ``hi`` (chosen before the
+#: 8-seed probe; docs/experiments.md, "The side-balanced throttle as the deployment mode").
+BALANCE_BEARING: tuple[float, float] = (0.1, 0.3)
 
 
 def is_mirror_mode(value: Any) -> bool:
     """Whether ``value`` is one of :data:`MIRROR_MODES` (a bool or ``"obstacle_free"``)."""
     return isinstance(value, bool) or value == "obstacle_free"
+
+
+def is_throttle_mode(value: Any) -> bool:
+    """Whether ``value`` is one of :data:`THROTTLE_MODES` (a bool or ``"balanced"``)."""
+    return isinstance(value, bool) or value == "balanced"
+
+
+def check_bearing_band(band: Any, what: str = "balance bearing") -> tuple[float, float]:
+    """``(lo, hi)`` (rad) if ``band`` is two finite numbers with ``0 <= lo < hi``; else
+    ValueError naming ``what`` and the value."""
+    ok = isinstance(band, (list, tuple)) and len(band) == 2 and all(_is_num(b) for b in band)
+    if not ok or not 0.0 <= band[0] < band[1]:
+        raise ValueError(f"{what} must be [lo, hi] with 0 <= lo < hi (rad), got {band!r}")
+    return float(band[0]), float(band[1])
 
 
 _T = TypeVar("_T")
@@ -377,7 +397,7 @@ class TrainConfig:
     deploy_actor: str = "online"
     deploy_mirror: bool | str = False
     deploy_throttle: bool | str = False
-    deploy_balance_bearing: tuple[float, float] | list[float] = (0.1, 0.3)
+    deploy_balance_bearing: tuple[float, float] | list[float] = BALANCE_BEARING
     validation_snapshots: bool = False
     validation: ValidationSettings | Mapping[str, Any] | None = None
 
@@ -446,15 +466,10 @@ class TrainConfig:
             _need(isinstance(v, bool), f"train.{key} must be true or false, got {v!r}")
         throttle = self.deploy_throttle
         _need(
-            isinstance(throttle, bool) or throttle == "balanced",
+            is_throttle_mode(throttle),
             f"train.deploy_throttle must be true, false or balanced, got {throttle!r}",
         )
-        band = self.deploy_balance_bearing
-        ok = isinstance(band, (list, tuple)) and len(band) == 2 and all(_is_num(b) for b in band)
-        _need(
-            ok and 0 <= band[0] < band[1],
-            f"train.deploy_balance_bearing must be [lo, hi] with 0 <= lo < hi (rad), got {band!r}",
-        )
+        check_bearing_band(self.deploy_balance_bearing, "train.deploy_balance_bearing")
         ck_frames, ck_min = self.checkpoint_every_frames, self.checkpoint_every_minutes
         _need(
             ck_frames is None or (_is_int(ck_frames) and ck_frames >= 0),
