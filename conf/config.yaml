@@ -44,13 +44,14 @@ train:
   # already equivariant there). 6 seeds, the same best.pt: straight deviation
   # 0.32 -> 0.15 m, better on every seed; s_path mixed (docs/experiments.md)
   deploy_mirror: obstacle_free
-  # the deployed actor (as above) at full throttle while no obstacle is detected: all four track
-  # actions raised equally until the largest is 1, a' = a + (1 - max a) (same steering
-  # differential, top forward speed; training untouched). Post hoc on 10 near-default actors:
-  # straight 0.749 -> 0.774 m/s, faster on every actor, obstacle rows unchanged (docs/experiments.md)
-  # balanced: first each side's two tracks moved to their mean action, fully while the bearing to
-  # the target |phi_RT| <= lo, fading to none at hi (deploy_balance_bearing), then full throttle
-  deploy_throttle: true
+  # the deployed actor (as above) at full throttle while no obstacle is detected (training
+  # untouched): true = all four track actions raised equally until the largest is 1,
+  # a' = a + (1 - max a) (same steering differential, top forward speed); balanced = first each
+  # side's two tracks moved to their mean action, fully while the bearing to the target
+  # |phi_RT| <= lo, fading to none at hi (deploy_balance_bearing), then that shift; false = off.
+  # 8 default runs, same snapshots: targets met 7.75 (balanced) / 6.50 (true) per seed, balanced
+  # never fewer; straight >= 0.78 m/s on 7 / 2 seeds (docs/experiments.md, side-balanced throttle)
+  deploy_throttle: balanced
   deploy_balance_bearing: [0.1, 0.3]  # [lo, hi] (rad) of deploy_throttle=balanced
   # true: at every validation save both actors as checkpoints/validation/<frames>_{online,target}.pt
   # (actor-only; each loads in evaluate.py), to compare them or re-select a checkpoint later

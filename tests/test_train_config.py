@@ -67,7 +67,7 @@ def test_project_defaults_build_typed_settings():
     assert train.frames == 800000 and train.episodes is None and not train.by_episodes
     assert train.validate_every == 100000
     assert (train.deploy_actor, train.deploy_mirror) == ("online", "obstacle_free")
-    assert train.deploy_throttle is True
+    assert train.deploy_throttle == "balanced" and train.deploy_balance_bearing == [0.1, 0.3]
     assert train.validation == ValidationSettings(
         roe=384, ope=384, straight=16, s_path=16, deviation_weight=0.1
     )
