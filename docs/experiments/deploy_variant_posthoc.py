@@ -52,6 +52,7 @@ from deepsea_rl.evaluation.run import run_evaluation
 from deepsea_rl.policies import load_policy
 from deepsea_rl.td3_parts import (
     ObstacleFreeMirror,
+    ThrottleOffObstacles,
     bend_weight,
     check_bearing_band,
     no_obstacle_detected,
@@ -97,13 +98,11 @@ class BendGate(nn.Module):
 class ThrottleUp(nn.Module):
     """``a + (1 - max_k a_k)`` on the rows that detect no obstacle, ``a`` elsewhere; with
     ``sides="max"`` (``"mean"``) each side's two tracks first take the larger (the mean) of
-    their two actions."""
+    their two actions. (``throttle_mean_gated`` is ``ThrottleOffObstacles(balance=...)``.)"""
 
-    def __init__(
-        self, net: nn.Module, sides: str | None = None, gate: tuple[float, float] | None = None
-    ) -> None:
+    def __init__(self, net: nn.Module, sides: str | None = None) -> None:
         super().__init__()
-        self.net, self.sides, self.gate = net, sides, gate
+        self.net, self.sides = net, sides
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         a = self.net(x)
@@ -113,8 +112,6 @@ class ThrottleUp(nn.Module):
         per_side = per_side.amax(-1) if self.sides == "max" else per_side.mean(-1)
         left, right = per_side[..., 0:1], per_side[..., 1:2]
         balanced = torch.cat((left, left, right, right), dim=-1)
-        if self.gate is not None:  # the bend gate's weight on the observed bearing
-            balanced = a + bend_weight(x, *self.gate) * (balanced - a)
         up = throttle_up(x, balanced)
         return torch.where(no_obstacle_detected(x), up, a)
 
@@ -141,10 +138,11 @@ def main() -> None:
     inner = next(m for m in policy.modules() if isinstance(m, TensorDictModule))
     if args.variant == "swap":
         inner.module = TrackSwapMean(inner.module)
+    elif args.variant == "throttle_mean_gated":  # the balanced mode's transform
+        inner.module = ThrottleOffObstacles(inner.module, balance=check_bearing(*args.bearing))
     elif args.variant.startswith("throttle"):
         sides = {"throttle": None, "throttle_sides": "max"}.get(args.variant, "mean")
-        gate = check_bearing(*args.bearing) if args.variant == "throttle_mean_gated" else None
-        inner.module = ThrottleUp(inner.module, sides=sides, gate=gate)
+        inner.module = ThrottleUp(inner.module, sides=sides)
     else:
         seq = inner.module
         if not (isinstance(seq, nn.Sequential) and isinstance(seq[0], ObstacleFreeMirror)):
