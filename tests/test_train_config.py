@@ -75,6 +75,14 @@ def test_project_defaults_build_typed_settings():
         algo.nstep = 3  # type: ignore[misc]
 
 
+def test_paper_preset_restates_table_4():
+    """algo=td3_paper over td3.yaml gives Table 4 where the default differs (γ, rates, schedule)."""
+    algo = AlgoConfig.from_mapping({**ALGO, **_yaml(CONF / "algo" / "td3_paper.yaml")})
+    assert (algo.gamma, algo.actor_lr, algo.critic_lr, algo.tau) == (0.95, 1e-4, 1e-4, 5e-4)
+    assert (algo.buffer_size, algo.batch_size, algo.exploration_sigma_min) == (32000, 512, 0.0)
+    assert algo.lr_schedule == "constant" and algo.critic_layer_norm is False
+
+
 def test_omegaconf_sections_are_accepted():
     """An OmegaConf section (ListConfig widths) reads like the plain dict."""
     algo = AlgoConfig.from_mapping(OmegaConf.create(ALGO))
