@@ -13,8 +13,8 @@ actor_lr: 3.0e-4
 critic_lr: 3.0e-4
 tau: 0.005
 # [T4] replay capacity (n-step transitions; ~1.5 episodes per env at 64 envs). 200 000, 8 seeds:
-# fewer collisions on 4, s_tight on seed 4, but seed 3 stalls at obstacles (89 %); targets met
-# 7.62 vs 7.75, not adopted (docs/experiments.md, "A larger replay buffer")
+# fewer collisions on 4 of 8 seeds, s_tight on seed 4, but seed 3 stalls at obstacles (89 %); targets
+# met 7.62 vs 7.75, not adopted (docs/experiments.md, "A larger replay buffer")
 buffer_size: 32000
 batch_size: 512  # [T4]
 policy_noise: 0.2  # [T4] target policy smoothing sigma1
