@@ -61,8 +61,13 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from deepsea_rl.agent import make_actor, mirror_actor, throttle_actor, unmirror_actor
-from deepsea_rl.td3_parts import BALANCE_BEARING, check_throttle_mode
-from deepsea_rl.train_config import check_bearing_band, is_mirror_mode, is_throttle_mode
+from deepsea_rl.td3_parts import check_throttle_mode
+from deepsea_rl.train_config import (
+    BALANCE_BEARING,
+    check_bearing_band,
+    is_mirror_mode,
+    is_throttle_mode,
+)
 
 __all__ = [
     "FORMAT",
@@ -352,7 +357,7 @@ def load_actor(
     ``deploy_throttle`` (``None`` = as saved): with (``True``), without (``False``) full throttle
     off obstacles or with the side-balanced one (``"balanced"``, the file's
     ``actor_spec.balance_bearing`` if it has one, else
-    :data:`~deepsea_rl.td3_parts.BALANCE_BEARING`) (``train.deploy_throttle``).
+    :data:`~deepsea_rl.train_config.BALANCE_BEARING`) (``train.deploy_throttle``).
     """
     if deploy_mirror is not None and not is_mirror_mode(deploy_mirror):
         raise ValueError(
