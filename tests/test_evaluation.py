@@ -41,6 +41,7 @@ from deepsea_rl.evaluation.plotting import (
     read_scalar_logs,
 )
 from deepsea_rl.evaluation.report import render_report
+from deepsea_rl.evaluation.summary import spacing_summary
 from deepsea_rl.policies import ConstantPolicy, PolicyError, load_policy, register_policy
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -139,6 +140,30 @@ def test_straight_policy_collides_on_obstructed_line():
     assert res.summary["collision_rate"]["average"] == 1.0
     assert res.summary["completion_rate"]["per_direction"] == {"0": 0.0}
     assert res.summary["min_clearance_worst"] <= EnvConfig().robot.effective_radius
+
+
+def test_collisions_by_spacing_count_every_trial_once():
+    """The spacing classes split the trials and the collisions of a protocol without overlap."""
+    settings = EvalSettings(trials=16, env=EnvConfig(max_steps=200), **NO_JITTER)
+    res = run_protocol("obstacles", ConstantPolicy(1.0), settings)
+    by = res.summary["collision_by_spacing"]
+    assert list(by) == ["overlap", "closed", "tight", "open"]
+    assert sum(c["n_trials"] for c in by.values()) == res.summary["n_trials"] == 16
+    assert sum(c["n_collision"] for c in by.values()) == res.summary["n_collision"]
+    assert res.trials["neighbour_gap"].shape == (16,)
+    assert "## Collisions by obstacle spacing" in render_report({"obstacles": res.summary})
+
+
+def test_spacing_summary_hand_counts():
+    """Gaps -1, 3, 8, 20, inf m with R_eff 3: one trial per class, open gets two."""
+    gap = np.array([-1.0, 3.0, 8.0, 20.0, np.inf])
+    hit = np.array([True, True, False, False, True])
+    by = spacing_summary(gap, hit, effective_radius=3.0)
+    assert [by[k]["n_trials"] for k in by] == [1, 1, 1, 2]
+    assert [by[k]["n_collision"] for k in by] == [1, 1, 0, 1]
+    assert by["closed"]["gap_m"] == [0.0, 6.0] and by["tight"]["gap_m"] == [6.0, 12.0]
+    assert by["open"]["collision_rate"] == pytest.approx(0.5)
+    assert by["overlap"]["collision_share"] == pytest.approx(1 / 3)
 
 
 def test_multidir_shapes_and_keys(tmp_path):

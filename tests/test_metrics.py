@@ -7,12 +7,14 @@ import torch
 
 from deepsea_rl.evaluation.metrics import (
     average_speed,
+    clearance_per_obstacle,
     completion_counts,
     control_smoothness,
     dense_reference,
     masked_mean,
     max_deviation,
     min_clearance,
+    neighbour_gap,
     pass_side,
     polyline_distance,
     rms_deviation,
@@ -185,6 +187,37 @@ def test_min_clearance_without_obstacles_is_inf():
     obstacles = torch.tensor([[[5.0, 0.0, 1.0]], [[5.0, 0.0, 1.0]]])
     out = min_clearance(xy, obstacles, torch.tensor([[False], [True]]))
     assert math.isinf(out[0].item()) and out[1].item() == pytest.approx(4.0)
+
+
+def test_clearance_per_obstacle():
+    """Per obstacle the closest surface distance; a missing obstacle reads +inf."""
+    xy = torch.tensor([[[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]]])
+    obstacles = torch.tensor([[[20.0, 10.0, 4.0], [0.0, 0.0, 100.0], [10.0, 3.0, 1.0]]])
+    per = clearance_per_obstacle(xy, obstacles, torch.tensor([[True, False, True]]))
+    assert per[0, 0].item() == pytest.approx(6.0) and per[0, 2].item() == pytest.approx(2.0)
+    assert math.isinf(per[0, 1].item())
+
+
+def test_neighbour_gap_of_the_closest_obstacle():
+    """The gap runs from the closest-approached obstacle to its nearest other one, surfaces."""
+    xy = torch.tensor([[[0.0, 0.0], [14.0, 0.0]]])
+    # closest: obstacle 0 (centre 20, R 5: clearance 1 at x = 14); neighbours at 33 (R 5,
+    # gap 13 - 10 = 3) and at (20, 40) (R 5, gap 40 - 10 = 30)
+    obstacles = torch.tensor([[[20.0, 0.0, 5.0], [33.0, 0.0, 5.0], [20.0, 40.0, 5.0]]])
+    per = clearance_per_obstacle(xy, obstacles)
+    assert neighbour_gap(per, obstacles).item() == pytest.approx(3.0)
+    masked = torch.tensor([[True, False, True]])  # without the close one: 30 m
+    per = clearance_per_obstacle(xy, obstacles, masked)
+    assert neighbour_gap(per, obstacles, masked).item() == pytest.approx(30.0)
+
+
+def test_neighbour_gap_overlap_and_lone_obstacle():
+    """Overlapping obstacles give a negative gap; one existing obstacle gives +inf."""
+    xy = torch.zeros(2, 1, 2)
+    obstacles = torch.tensor([[[10.0, 0.0, 5.0], [16.0, 0.0, 3.0]]]).expand(2, 2, 3)
+    exists = torch.tensor([[True, True], [True, False]])
+    gap = neighbour_gap(clearance_per_obstacle(xy, obstacles, exists), obstacles, exists)
+    assert gap[0].item() == pytest.approx(-2.0) and math.isinf(gap[1].item())
 
 
 def test_completion_counts():

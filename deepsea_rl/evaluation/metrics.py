@@ -37,7 +37,9 @@ __all__ = [
     "rms_deviation",
     "max_deviation",
     "average_speed",
+    "clearance_per_obstacle",
     "min_clearance",
+    "neighbour_gap",
     "OUTCOMES",
     "classify_outcome",
     "completion_counts",
@@ -284,13 +286,13 @@ def average_speed(speed: Tensor, mask: Tensor | None = None) -> Tensor:
     return masked_mean(speed, mask, dim=-1)
 
 
-def min_clearance(
+def clearance_per_obstacle(
     xy: Tensor,
     obstacles: Tensor,
     obstacle_mask: Tensor | None = None,
     mask: Tensor | None = None,
 ) -> Tensor:
-    """Smallest distance (m) from the robot centre to any obstacle surface over a trial.
+    """Smallest distance (m) from the robot centre to each obstacle's surface over a trial.
 
     Clearance at one step = ``||p - c|| - R`` (centre distance minus the obstacle radius; the
     robot's own size is *not* subtracted: the env's collision test is ``clearance <= R_eff``).
@@ -302,15 +304,14 @@ def min_clearance(
         mask: ``[B, T]`` bool valid steps; ``None`` = all.
 
     Returns:
-        ``[B]`` minimum clearance (m), negative if the centre entered an obstacle; ``+inf`` for
-        a trial with no existing obstacle or no valid step.
+        ``[B, N]`` minimum clearance (m) per obstacle, negative if the centre entered it;
+        ``+inf`` for an obstacle that does not exist and for a trial with no valid step.
     """
     B, T = xy.shape[:2]
     N = obstacles.shape[1]
     dtype = xy.dtype if xy.dtype.is_floating_point else torch.get_default_dtype()
-    inf = torch.full((B,), float("inf"), dtype=dtype, device=xy.device)
     if N == 0 or T == 0:
-        return inf
+        return torch.full((B, N), float("inf"), dtype=dtype, device=xy.device)
     obstacles = obstacles.to(device=xy.device, dtype=dtype)
     diff = xy.to(dtype).unsqueeze(2) - obstacles[:, None, :, :2]  # [B, T, N, 2]
     clear = torch.hypot(diff[..., 0], diff[..., 1]) - obstacles[:, None, :, 2]
@@ -320,7 +321,61 @@ def min_clearance(
     if mask is not None:
         valid = valid & mask.to(device=xy.device, dtype=torch.bool)[:, :, None]
     clear = torch.where(valid, clear, torch.full((), float("inf"), dtype=dtype, device=xy.device))
-    return clear.amin(dim=(1, 2))
+    return clear.amin(dim=1)
+
+
+def min_clearance(
+    xy: Tensor,
+    obstacles: Tensor,
+    obstacle_mask: Tensor | None = None,
+    mask: Tensor | None = None,
+) -> Tensor:
+    """Smallest distance (m) from the robot centre to any obstacle surface over a trial.
+
+    The minimum over obstacles of :func:`clearance_per_obstacle` (same arguments).
+
+    Returns:
+        ``[B]`` minimum clearance (m), negative if the centre entered an obstacle; ``+inf`` for
+        a trial with no existing obstacle or no valid step.
+    """
+    per = clearance_per_obstacle(xy, obstacles, obstacle_mask, mask)
+    if per.shape[1] == 0:
+        return torch.full(per.shape[:1], float("inf"), dtype=per.dtype, device=per.device)
+    return per.amin(dim=1)
+
+
+def neighbour_gap(
+    per_obstacle_clearance: Tensor, obstacles: Tensor, obstacle_mask: Tensor | None = None
+) -> Tensor:
+    """Surface gap (m) between the obstacle a trial came closest to and its nearest neighbour.
+
+    The closest obstacle is the argmin of ``per_obstacle_clearance`` ``[B, N]`` (from
+    :func:`clearance_per_obstacle`; for a collision, the obstacle hit). The gap to another
+    obstacle ``j`` is ``||c_j - c_k|| - R_j - R_k``: negative where the two overlap, below
+    ``2 R_eff`` a passage the robot does not fit through. The observation (SPEC §2.1) shows
+    only the nearest obstacle, so small gaps are where a second one is hidden.
+
+    Returns:
+        ``[B]`` m; ``+inf`` for a trial with fewer than two existing obstacles or no valid step.
+    """
+    B, N = per_obstacle_clearance.shape
+    dtype, device = per_obstacle_clearance.dtype, per_obstacle_clearance.device
+    if N < 2:
+        return torch.full((B,), float("inf"), dtype=dtype, device=device)
+    obstacles = obstacles.to(device=device, dtype=dtype)
+    exists = (
+        torch.ones(B, N, dtype=torch.bool, device=device)
+        if obstacle_mask is None
+        else obstacle_mask.to(device=device, dtype=torch.bool)
+    )
+    k = per_obstacle_clearance.argmin(dim=1)  # [B]
+    rows = torch.arange(B, device=device)
+    centre, radius = obstacles[rows, k, :2], obstacles[rows, k, 2]  # [B, 2], [B]
+    gap = (obstacles[..., :2] - centre[:, None]).norm(dim=-1) - obstacles[..., 2] - radius[:, None]
+    other = exists & (torch.arange(N, device=device)[None] != k[:, None])
+    other = other & torch.isfinite(per_obstacle_clearance).any(dim=1, keepdim=True)
+    gap = torch.where(other, gap, torch.full((), float("inf"), dtype=dtype, device=device))
+    return gap.amin(dim=1)
 
 
 def _wilson(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:

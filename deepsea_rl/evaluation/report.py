@@ -485,6 +485,9 @@ def render_report(metrics: Mapping[str, Any], figures: Sequence[str] = ()) -> st
         "with r_slip = −1 (max slip > 0.5). Smoothness: mean |a_t − a_(t−1)| over tracks."
     )
     out.append("")
+    spacing = _spacing(metrics)
+    if spacing:
+        out += ["## Collisions by obstacle spacing", "", spacing, ""]
     if "repeat" in metrics:
         out += ["## Repeatability (Fig. 12)", "", _repeat(metrics), ""]
     if figures:
@@ -492,6 +495,37 @@ def render_report(metrics: Mapping[str, Any], figures: Sequence[str] = ()) -> st
         out += [f"![{Path(f).stem}]({f})" for f in figures]
         out.append("")
     return "\n".join(out)
+
+
+def _spacing(metrics: Mapping[str, Any]) -> str:
+    """Collision rate by the neighbour gap of the obstacle of closest approach (or "")."""
+    rows = []
+    for name in ("obstacles", "multidir"):
+        by = nested_get(metrics, name, "collision_by_spacing")
+        if not by:
+            continue
+        for cls, c in by.items():
+            lo, hi = c["gap_m"]
+            gap = f"< {hi:g}" if lo is None else f">= {lo:g}" if hi is None else f"{lo:g}–{hi:g}"
+            rows.append(
+                [
+                    name,
+                    f"{cls} ({gap})",
+                    c["n_trials"],
+                    c["n_collision"],
+                    _pct(c["collision_rate"]),
+                    _pct(c["collision_share"], 0),
+                ]
+            )
+    if not rows:
+        return ""
+    header = ["protocol", "neighbour gap (m)", "trials", "collisions", "rate", "share"]
+    note = (
+        "The gap is between the obstacle the robot came closest to (for a collision, the one "
+        "hit) and its nearest neighbour (surface to surface). The observation shows only the "
+        "nearest obstacle, so below ~2 R_eff + 6 m a second one is close but unseen."
+    )
+    return markdown_table(header, rows) + "\n\n" + note
 
 
 def _strategy_threshold(metrics: Mapping[str, Any]) -> float:

@@ -20,7 +20,14 @@ from deepsea_rl.evaluation import metrics as M
 from deepsea_rl.evaluation.settings import PATH_PROTOCOLS, EvalSettings
 from deepsea_rl.scenarios import Layout
 
-__all__ = ["UNILATERAL_SHARE", "trial_metrics", "summarise", "repeat_summary"]
+__all__ = [
+    "UNILATERAL_SHARE",
+    "TIGHT_GAP_MARGIN",
+    "trial_metrics",
+    "spacing_summary",
+    "summarise",
+    "repeat_summary",
+]
 
 #: Share of passes on one side above which the obstacle strategy is called unilateral.
 UNILATERAL_SHARE = 0.9
@@ -42,9 +49,10 @@ def trial_metrics(
     ``timeout`` (bool), ``steps``, ``time_s``, ``time_to_goal_s`` (NaN unless success),
     ``average_speed`` (m/s), ``return``, ``slip_penalty_share``, ``control_smoothness``,
     ``final_goal_distance`` (m), start pose and goal. With obstacles: ``min_clearance`` (m, robot
-    centre to obstacle surface; collision at ``<= R_eff``) and ``pass_side`` (+1 left / -1 right
-    / 0 not passed, of obstacle 0). With a ``reference`` polyline: ``deviation``,
-    ``rms_deviation``, ``max_deviation`` (m).
+    centre to obstacle surface; collision at ``<= R_eff``), ``neighbour_gap`` (m, surface gap
+    from the obstacle of closest approach to its nearest neighbour, ``inf`` without one) and
+    ``pass_side`` (+1 left / -1 right / 0 not passed, of obstacle 0). With a ``reference``
+    polyline: ``deviation``, ``rms_deviation``, ``max_deviation`` (m).
     """
     mask = steps.get("valid")
     xy = steps.get("pose")[..., :2]
@@ -82,7 +90,9 @@ def trial_metrics(
     obstacles = layout.obstacles.to(xy.device)
     if obstacles.shape[1] > 0:
         omask = layout.obstacle_mask.to(xy.device)
-        out["min_clearance"] = _np(M.min_clearance(xy, obstacles, omask, mask))
+        per_obstacle = M.clearance_per_obstacle(xy, obstacles, omask, mask)
+        out["min_clearance"] = _np(per_obstacle.amin(dim=1))
+        out["neighbour_gap"] = _np(M.neighbour_gap(per_obstacle, obstacles, omask))
         side = M.pass_side(xy, start[:, :2], goal, obstacles[:, 0], mask)
         out["pass_side"] = _np(torch.where(omask[:, 0], side, 0))
     if reference is not None:
@@ -178,6 +188,47 @@ def _side_summary(side: np.ndarray, success: np.ndarray) -> dict[str, Any]:
     }
 
 
+#: Extra width (m) beyond the robot's 2 R_eff below which a gap between two obstacles counts
+#: as tight (docs/classical_baseline.md's failure classes).
+TIGHT_GAP_MARGIN = 6.0
+
+
+def spacing_summary(
+    gap: np.ndarray, collision: np.ndarray, effective_radius: float
+) -> dict[str, dict[str, Any]]:
+    """Trials and collisions by the neighbour gap of the obstacle of closest approach.
+
+    Classes (m): ``overlap`` gap < 0; ``closed`` 0 <= gap < 2 R_eff (the robot does not fit
+    through); ``tight`` below 2 R_eff + :data:`TIGHT_GAP_MARGIN`; ``open`` wider, or no
+    neighbour. Each: ``gap_m`` [low, high] (None = unbounded), ``n_trials``, ``n_collision``,
+    ``collision_rate`` (None without trials), ``collision_share`` (of all collisions).
+    """
+    gap = np.asarray(gap, dtype=np.float64)
+    hit = np.asarray(collision).astype(bool)
+    width = 2.0 * effective_radius
+    bounds = {
+        "overlap": (None, 0.0),
+        "closed": (0.0, width),
+        "tight": (width, width + TIGHT_GAP_MARGIN),
+        "open": (width + TIGHT_GAP_MARGIN, None),
+    }
+    total = int(hit.sum())
+    out: dict[str, dict[str, Any]] = {}
+    for name, (lo, hi) in bounds.items():
+        sel = np.ones_like(hit) if lo is None else gap >= lo
+        if hi is not None:
+            sel = sel & (gap < hi)
+        n, c = int(sel.sum()), int((sel & hit).sum())
+        out[name] = {
+            "gap_m": [lo, hi],
+            "n_trials": n,
+            "n_collision": c,
+            "collision_rate": _f(c / n) if n else None,
+            "collision_share": _f(c / total) if total else None,
+        }
+    return out
+
+
 def summarise(
     name: str, trials: Mapping[str, np.ndarray], settings: EvalSettings
 ) -> dict[str, Any]:
@@ -203,6 +254,9 @@ def summarise(
         out["safety_radius_m"] = safety
         out["collision_radius_m"] = robot.effective_radius
         out["pass_side"] = _side_summary(trials["pass_side"], trials["success"])
+        out["collision_by_spacing"] = spacing_summary(
+            trials["neighbour_gap"], trials["collision"], robot.effective_radius
+        )
     if name == "multidir":
         dirs = trials["direction_deg"]
         per: dict[str, dict[str, Any]] = {}
