@@ -30,6 +30,9 @@ progress: true  # tqdm bar per protocol
 # EnvConfig overrides (SPEC defaults otherwise), e.g. env.noise.mu=0.2 env.soil.random_resistance=false;
 # any other EnvConfig field with a plus: +env.reward.k1=4 +env.robot.xi_low=0.9
 env:
+  # nearest obstacles observed (beyond SPEC for k > 1): null = the policy's own (a checkpoint's
+  # observation width decides it); a number that disagrees with the policy is an error
+  observed_obstacles: null
   noise:
     mu: 0.5  # m, sensor noise amplitude (Eq. 5)
     enabled: true

@@ -130,9 +130,10 @@ def make_actor(
         raise ValueError(f"tie_sides needs the 4-track action (L1 L2 R1 R2), got {action_dim}")
     if not is_mirror_mode(mirror):
         raise ValueError(f"mirror must be false, true or 'obstacle_free', got {mirror!r}")
-    if mirror and (obs_dim, action_dim) != (OBS_DIM, ACTION_DIM):
+    if mirror and (action_dim != ACTION_DIM or obs_dim < OBS_DIM or (obs_dim - OBS_DIM) % 2):
         raise ValueError(
-            f"mirror needs the SPEC observation (12) and action (4), got {obs_dim}, {action_dim}"
+            "mirror needs the SPEC observation (12, or 12 + 2 (k - 1) with k obstacles observed) "
+            f"and action (4), got {obs_dim}, {action_dim}"
         )
     layers: list[nn.Module] = [MirrorIn()] if mirror is True else []
     layers += [

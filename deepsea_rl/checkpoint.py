@@ -4,7 +4,8 @@ A checkpoint is a ``torch.save`` dict with at least:
 
 - ``format``: ``"deepsea_rl.checkpoint/1"``
 - ``actor``: the actor's ``state_dict``
-- ``actor_spec``: ``{"obs_dim": 12, "action_dim": 4, "hidden": [256, 256]}``
+- ``actor_spec``: ``{"obs_dim": 12, "action_dim": 4, "hidden": [256, 256]}`` (``obs_dim``
+  12 + 2 (k - 1) for an actor trained with ``env.observed_obstacles = k``)
 - ``config``: the resolved run configuration (plain dict)
 
 :func:`actor_payload` also writes ``run``: the facts a reader needs about the training run as
@@ -61,6 +62,7 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from deepsea_rl.agent import make_actor, mirror_actor, throttle_actor, unmirror_actor
+from deepsea_rl.observation import observed_obstacles_of
 from deepsea_rl.td3_parts import check_throttle_mode
 from deepsea_rl.train_config import (
     BALANCE_BEARING,
@@ -401,10 +403,17 @@ def _actor_of(data: Mapping[str, Any], path: str | Path) -> TensorDictModule:
         raise CheckpointError(
             f"checkpoint {str(path)!r} actor_spec.hidden={hidden!r} is no list of layer widths"
         )
-    if spec.get("obs_dim") != 12 or spec.get("action_dim") != 4:
+    try:
+        observed_obstacles_of(spec.get("obs_dim"))
+    except ValueError:
+        ok = False
+    else:
+        ok = spec.get("action_dim") == 4
+    if not ok:
         raise CheckpointError(
             f"checkpoint {str(path)!r} actor has obs_dim={spec.get('obs_dim')} "
-            f"action_dim={spec.get('action_dim')}; this env needs 12 and 4"
+            f"action_dim={spec.get('action_dim')}; this env needs 12 (or 12 + 2 (k - 1) with "
+            "env.observed_obstacles=k) and 4"
         )
     tie = spec.get("tie_sides", False)
     if not isinstance(tie, bool):

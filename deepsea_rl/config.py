@@ -309,6 +309,9 @@ class EnvConfig:
     # the next waypoint plus the path beyond it), not to the next waypoint (SPEC §2.2 literal:
     # False). Single-target layouts (training, obstacles, multidir) are unaffected.
     path_goal_distance: bool = False
+    # [R] beyond SPEC: how many nearest obstacles the observation holds. 1 = SPEC §2.1 (12
+    # values); k > 1 appends (D_RO, φ_RO) of the 2nd ... k-th nearest (12 + 2 (k - 1) values).
+    observed_obstacles: int = 1
     robot: RobotParams = field(default_factory=RobotParams)
     soil: SoilParams = field(default_factory=SoilParams)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
@@ -331,6 +334,15 @@ class EnvConfig:
         ):
             raise ValueError(f"EnvConfig.max_steps must be an integer >= 1, got {self.max_steps!r}")
         _check_positive(self, "detection_radius")
+        if (
+            isinstance(self.observed_obstacles, bool)
+            or not isinstance(self.observed_obstacles, int)
+            or self.observed_obstacles < 1
+        ):
+            raise ValueError(
+                "EnvConfig.observed_obstacles must be an integer >= 1, "
+                f"got {self.observed_obstacles!r}"
+            )
         _check_bool(self, "timeout_is_terminal")
         _check_bool(self, "waypoint_pass_switch")
         _check_bool(self, "path_goal_distance")
@@ -339,6 +351,11 @@ class EnvConfig:
         self.noise = _from_mapping(NoiseConfig, self.noise, "noise")
         self.reward = _from_mapping(RewardConfig, self.reward, "reward")
         self.scenarios = _from_mapping(ScenarioConfig, self.scenarios, "scenarios")
+        if self.observed_obstacles > 1 and self.noise.nearest_by_true_distance:
+            raise ValueError(
+                f"EnvConfig.observed_obstacles={self.observed_obstacles} does not combine with "
+                "noise.nearest_by_true_distance=true (a diagnosis switch for one obstacle)"
+            )
 
     @classmethod
     def from_dict(cls, data: Any) -> EnvConfig:

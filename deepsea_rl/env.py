@@ -37,6 +37,8 @@ from deepsea_rl.dynamics import (
 from deepsea_rl.observation import (
     build_observation,
     nearest_obstacle,
+    next_nearest_obstacles,
+    observation_dim,
     relative_bearing,
     sensor_noise,
 )
@@ -71,6 +73,7 @@ class StepConstants:
     waypoint_pass_switch: bool = True
     nearest_by_true_distance: bool = False  # NoiseConfig switch (SPEC §2.1 literal: False)
     path_goal_distance: bool = False  # EnvConfig switch (SPEC §2.2 literal: False)
+    observed_obstacles: int = 1  # EnvConfig field (SPEC §2.1: 1)
 
     @classmethod
     def from_config(cls, cfg: EnvConfig, physics: PhysicsConstants) -> StepConstants:
@@ -86,6 +89,7 @@ class StepConstants:
             waypoint_pass_switch=cfg.waypoint_pass_switch,
             nearest_by_true_distance=cfg.noise.nearest_by_true_distance,
             path_goal_distance=cfg.path_goal_distance,
+            observed_obstacles=cfg.observed_obstacles,
         )
 
 
@@ -128,7 +132,8 @@ def observe(
     c: StepConstants,
     path_after: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Eq. 9 observation [B, 12] from noisy coordinates (``noise`` [B, 4 + 2 N] or None).
+    """Eq. 9 observation [B, 12] from noisy coordinates (``noise`` [B, 4 + 2 N] or None),
+    [B, 12 + 2 (k - 1)] with ``c.observed_obstacles = k`` (the further obstacles appended).
 
     ``path_after`` [B] (m, with ``c.path_goal_distance``): added to the observed ``D_RT``, so
     a path's target distance is the distance to the goal along the path
@@ -146,13 +151,27 @@ def observe(
     if noise is not None and c.nearest_by_true_distance and obs_xy.shape[-2] > 0:
         d_ro, phi_ro = _observe_true_nearest(robot, pos, obstacles, obs_xy, mask, c)
     else:
-        d_ro, phi_ro, _ = nearest_obstacle(
+        d_ro, phi_ro, nearest = nearest_obstacle(
             pos, robot.heading, obs_xy, obstacles[..., 2], mask, c.detection_radius
+        )
+    more_d = more_phi = None
+    if c.observed_obstacles > 1:  # EnvConfig rules out nearest_by_true_distance here
+        more_d, more_phi = next_nearest_obstacles(
+            pos,
+            robot.heading,
+            obs_xy,
+            obstacles[..., 2],
+            mask,
+            c.detection_radius,
+            nearest,
+            c.observed_obstacles - 1,
         )
     hb = c.physics.half_gauge
     v_left = robot.speed - robot.yaw_rate * hb
     v_right = robot.speed + robot.yaw_rate * hb
-    return build_observation(d_rt, d_ro, phi_rt, phi_ro, v_left, v_right, acc_x, acc_w, robot.slip)
+    return build_observation(
+        d_rt, d_ro, phi_rt, phi_ro, v_left, v_right, acc_x, acc_w, robot.slip, more_d, more_phi
+    )
 
 
 def _observe_true_nearest(
@@ -431,7 +450,9 @@ class MiningEnv(EnvBase):
 
         self.action_spec = Bounded(-1.0, 1.0, shape=(*b, 4), dtype=f32, device=self.device)
         self.observation_spec = Composite(
-            observation=Bounded(-1.0, 1.0, shape=(*b, 12), dtype=f32, device=self.device),
+            observation=Bounded(
+                -1.0, 1.0, shape=(*b, self.observation_dim), dtype=f32, device=self.device
+            ),
             pose=unb(3),
             speed=unb(1),
             yaw_rate=unb(1),
@@ -485,7 +506,7 @@ class MiningEnv(EnvBase):
         self._waypoint = torch.zeros(n, dtype=torch.int64, device=dev)
         self._steps = torch.zeros(n, dtype=torch.int64, device=dev)
         self._f_rand = zeros.clone()
-        self._observation = torch.zeros(n, 12, device=dev)
+        self._observation = torch.zeros(n, self.observation_dim, device=dev)
         self._rows = torch.arange(n, device=dev)
         self._active: tuple | None = None  # rows stepped (set_active_rows); None = all
 
@@ -497,6 +518,12 @@ class MiningEnv(EnvBase):
     def layout(self) -> Layout:
         """The current episodes' layouts (a view of the env state; do not modify)."""
         return self._layout
+
+    @property
+    def observation_dim(self) -> int:
+        """Width of ``"observation"``: 12 (SPEC §2.1), or 12 + 2 (k - 1) with
+        ``config.observed_obstacles = k``."""
+        return observation_dim(self.config.observed_obstacles)
 
     @property
     def generator(self) -> torch.Generator:

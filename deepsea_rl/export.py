@@ -54,10 +54,13 @@ def actor_network(actor: TensorDictModule | nn.Module) -> nn.Module:
 def export_actor(
     actor: TensorDictModule | nn.Module,
     path: str | Path,
-    obs_dim: int = 12,
+    obs_dim: int | None = None,
     torchscript_path: str | Path | None = None,
 ) -> Path:
     """Write ``actor`` as a ``torch.export`` program to ``path`` (``.pt2``); returns the path.
+
+    ``obs_dim``: the observation width; ``None`` takes the first linear layer's input width
+    (12, or 12 + 2 (k - 1) for an actor trained with ``env.observed_obstacles = k``).
 
     The export is traced on CPU with a dynamic batch dimension. With ``torchscript_path`` it is
     also written as a traced TorchScript module.
@@ -70,6 +73,9 @@ def export_actor(
     net = copy.deepcopy(actor_network(actor)).cpu().eval()
     for p in net.parameters():
         p.requires_grad_(False)
+    if obs_dim is None:
+        first = next((m for m in net.modules() if isinstance(m, nn.Linear)), None)
+        obs_dim = 12 if first is None else first.in_features
     example = torch.zeros(2, obs_dim)
     batch = torch.export.Dim("batch", min=1)
     program = torch.export.export(net, (example,), dynamic_shapes=({0: batch},))

@@ -151,7 +151,9 @@ class DeepSeaMiningEnv(gym.Env):
         self._core: MiningEnv = MiningEnv(
             self.config, seed=0, device=device, fixed_layout=fixed_layout
         )
-        self.observation_space = spaces.Box(-1.0, 1.0, shape=(12,), dtype=np.float32)
+        self.observation_space = spaces.Box(
+            -1.0, 1.0, shape=(self._core.observation_dim,), dtype=np.float32
+        )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self._seeded = False
         self._needs_reset = True

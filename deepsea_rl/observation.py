@@ -1,4 +1,9 @@
-"""Pure functions for the relative quantities (Eqs. 6-8) and the 12-value observation (Eq. 9)."""
+"""Pure functions for the relative quantities (Eqs. 6-8) and the 12-value observation (Eq. 9).
+
+Beyond SPEC (opt-in, ``env.observed_obstacles = k > 1``): the observation gains ``(D_RO_j,
+φ_RO_j)`` for the 2nd ... k-th nearest obstacle, appended after the 12 SPEC values and
+normalised like ``(D_RO, φ_RO)`` (:func:`observation_dim`, :func:`next_nearest_obstacles`).
+"""
 
 from __future__ import annotations
 
@@ -11,7 +16,11 @@ __all__ = [
     "wrap_angle",
     "relative_bearing",
     "nearest_obstacle",
+    "next_nearest_obstacles",
     "build_observation",
+    "observation_dim",
+    "observed_obstacles_of",
+    "SPEC_OBS_DIM",
     "sensor_noise",
 ]
 
@@ -29,6 +38,36 @@ OBSERVATION_NAMES = (
     "slip_R1",
     "slip_R2",
 )
+
+
+#: Width of SPEC §2.1's observation (Eq. 9); one obstacle observed.
+SPEC_OBS_DIM = 12
+
+
+def observation_dim(observed_obstacles: int = 1) -> int:
+    """Observation width with the ``observed_obstacles`` nearest obstacles: ``12 + 2 (k - 1)``."""
+    if (
+        isinstance(observed_obstacles, bool)
+        or not isinstance(observed_obstacles, int)
+        or observed_obstacles < 1
+    ):
+        raise ValueError(f"observed_obstacles must be an integer >= 1, got {observed_obstacles!r}")
+    return SPEC_OBS_DIM + 2 * (observed_obstacles - 1)
+
+
+def observed_obstacles_of(obs_dim: int) -> int:
+    """The inverse of :func:`observation_dim`: ``k`` of a width ``12 + 2 (k - 1)`` (ValueError
+    for any other width)."""
+    if (
+        isinstance(obs_dim, bool)
+        or not isinstance(obs_dim, int)
+        or obs_dim < SPEC_OBS_DIM
+        or (obs_dim - SPEC_OBS_DIM) % 2
+    ):
+        raise ValueError(
+            f"observation width {obs_dim!r} is not 12 + 2 (k - 1) for k >= 1 observed obstacles"
+        )
+    return (obs_dim - SPEC_OBS_DIM) // 2 + 1
 
 
 def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
@@ -86,6 +125,46 @@ def nearest_obstacle(
     return d_ro, phi, torch.where(detected, idx, -1)
 
 
+def next_nearest_obstacles(
+    robot_xy: torch.Tensor,
+    heading: torch.Tensor,
+    obstacles_xy: torch.Tensor,
+    radius: torch.Tensor,
+    mask: torch.Tensor,
+    detection_radius: float,
+    nearest: torch.Tensor,
+    count: int,
+    none_angle: float = math.pi / 2,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(D [B, count], φ [B, count])`` of the 2nd ... ``count + 1``-th nearest obstacle.
+
+    Same rules as :func:`nearest_obstacle` (surface distance, detection within
+    ``detection_radius``, else ``D = detection_radius`` and ``φ = none_angle``), after the
+    obstacle ``nearest`` [B] (its index, -1 for none) and each one picked before are left out.
+    """
+    batch = robot_xy.shape[0]
+    d_out = torch.full(
+        (batch, count), detection_radius, dtype=robot_xy.dtype, device=robot_xy.device
+    )
+    phi_out = torch.full_like(d_out, none_angle)
+    if obstacles_xy.shape[-2] == 0 or count == 0:
+        return d_out, phi_out
+    dist, angle = relative_bearing(robot_xy, heading, obstacles_xy)
+    surface = torch.where(mask, dist - radius, math.inf)
+    cols = torch.arange(surface.shape[-1], device=surface.device)
+    taken = cols == nearest.unsqueeze(-1)
+    ds, phis = [], []
+    for _ in range(count):
+        surface = torch.where(taken, math.inf, surface)
+        idx = surface.argmin(dim=-1, keepdim=True)
+        d_min = surface.gather(-1, idx).squeeze(-1)
+        detected = d_min < detection_radius
+        ds.append(torch.where(detected, d_min, detection_radius))
+        phis.append(torch.where(detected, angle.gather(-1, idx).squeeze(-1), none_angle))
+        taken = cols == idx
+    return torch.stack(ds, dim=-1), torch.stack(phis, dim=-1)
+
+
 def build_observation(
     d_rt: torch.Tensor,
     d_ro: torch.Tensor,
@@ -96,8 +175,14 @@ def build_observation(
     acc_x: torch.Tensor,
     acc_w: torch.Tensor,
     slip: torch.Tensor,
+    more_d: torch.Tensor | None = None,
+    more_phi: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Stack and normalise Eq. 9 into [B, 12], every entry clipped to [-1, 1]."""
+    """Stack and normalise Eq. 9 into [B, 12], every entry clipped to [-1, 1].
+
+    ``more_d``, ``more_phi`` [B, m] (m, rad; opt-in beyond SPEC): further obstacles, appended
+    as ``(D_j / 15 - 1, φ_j / π)`` pairs, giving [B, 12 + 2 m].
+    """
     obs = torch.cat(
         (
             torch.stack(
@@ -117,6 +202,9 @@ def build_observation(
         ),
         dim=-1,
     )
+    if more_d is not None:
+        pairs = torch.stack((more_d / 15.0 - 1.0, more_phi / math.pi), dim=-1)
+        obs = torch.cat((obs, pairs.flatten(-2)), dim=-1)
     return obs.clamp(-1.0, 1.0)
 
 

@@ -55,6 +55,7 @@ from deepsea_rl.checkpoint import (
     resolve_policy_checkpoint,
     safe_load,
 )
+from deepsea_rl.observation import observation_dim, observed_obstacles_of
 
 __all__ = [
     "PolicyError",
@@ -201,25 +202,34 @@ def _wrap_module(module: nn.Module) -> TensorDictModuleBase:
     return TensorDictModule(module, in_keys=["observation"], out_keys=["action"])
 
 
-def _check_module_io(policy: nn.Module, path: Path) -> None:
-    """Run the module once on a dummy observation; it must write a finite [1, 4] action."""
+def _check_module_io(policy: nn.Module, path: Path) -> int:
+    """Run the module once on a dummy observation; it must write a finite [1, 4] action.
+
+    Tries the SPEC width 12 first, then 12 + 2 (k - 1) for k = 2, 3 (an actor trained with
+    ``env.observed_obstacles = k``); returns the ``k`` whose width the module takes.
+    """
     from tensordict import TensorDict
 
-    td = TensorDict({"observation": torch.zeros(1, OBS_DIM)}, batch_size=[1])
-    try:
-        with torch.no_grad():
-            out = policy(td)
-        action = (out if out is not None else td).get("action")
-    except Exception as exc:
-        raise CheckpointError(
-            f"exported actor {str(path)!r} does not map a [1, {OBS_DIM}] observation to an "
-            f"action ({type(exc).__name__}: {exc})"
-        ) from None
-    if tuple(action.shape) != (1, ACTION_DIM):
-        raise CheckpointError(
-            f"exported actor {str(path)!r} writes an action of shape {tuple(action.shape)}, "
-            f"expected (1, {ACTION_DIM})"
-        )
+    first: Exception | None = None
+    for k in (1, 2, 3):
+        td = TensorDict({"observation": torch.zeros(1, observation_dim(k))}, batch_size=[1])
+        try:
+            with torch.no_grad():
+                out = policy(td)
+            action = (out if out is not None else td).get("action")
+        except Exception as exc:
+            first = first or exc
+            continue
+        if tuple(action.shape) != (1, ACTION_DIM):
+            raise CheckpointError(
+                f"exported actor {str(path)!r} writes an action of shape "
+                f"{tuple(action.shape)}, expected (1, {ACTION_DIM})"
+            )
+        return k
+    raise CheckpointError(
+        f"exported actor {str(path)!r} does not map a [1, {OBS_DIM}] observation (nor 14 or 16 "
+        f"wide) to an action ({type(first).__name__}: {first})"
+    ) from None
 
 
 def _is_torchscript(path: Path) -> bool:
@@ -268,8 +278,11 @@ def _load_file(
                 f"{str(exc).splitlines()[0][:200] if str(exc) else 'no detail'})"
             ) from None
         policy = _wrap_module(module)
-        _check_module_io(policy, path)
-        return _finish(policy, {"name": path.stem, "kind": "exported", "path": str(path)})
+        k = _check_module_io(policy, path)
+        return _finish(
+            policy,
+            {"name": path.stem, "kind": "exported", "path": str(path), "observed_obstacles": k},
+        )
     if path.suffix == ".ts" or _is_torchscript(path):
         no_mirror()
         try:  # TorchScript: code for the TorchScript interpreter, no Python unpickling
@@ -280,8 +293,11 @@ def _load_file(
                 f"{str(exc).splitlines()[0][:200] if str(exc) else 'no detail'})"
             ) from None
         policy = _wrap_module(module)
-        _check_module_io(policy, path)
-        return _finish(policy, {"name": path.stem, "kind": "torchscript", "path": str(path)})
+        k = _check_module_io(policy, path)
+        return _finish(
+            policy,
+            {"name": path.stem, "kind": "torchscript", "path": str(path), "observed_obstacles": k},
+        )
     try:
         data = safe_load(path, map_location="cpu", allow_unsafe=allow_unsafe)
     except CheckpointError as err:
@@ -291,8 +307,11 @@ def _load_file(
     if isinstance(data, nn.Module):  # only reachable with allow_unsafe (a pickled module)
         no_mirror()
         policy = _wrap_module(data)
-        _check_module_io(policy, path)
-        return _finish(policy, {"name": path.stem, "kind": "exported", "path": str(path)})
+        k = _check_module_io(policy, path)
+        return _finish(
+            policy,
+            {"name": path.stem, "kind": "exported", "path": str(path), "observed_obstacles": k},
+        )
     if isinstance(data, dict) and ("actor" in data or "format" in data):
         try:  # validates format and actor_spec; deploy_mirror: the trained actor re-deployed
             actor = load_actor(
@@ -314,6 +333,7 @@ def _load_file(
             "actor_spec": data.get("actor_spec"),
             "deploy_mirror": deploy_mirror,
             "deploy_throttle": deploy_throttle,
+            "observed_obstacles": observed_obstacles_of(data["actor_spec"]["obs_dim"]),
             "config": _jsonable(config),
         }
         for key in ("episode", "episodes", "frames", "env_steps", "updates", "step"):

@@ -74,33 +74,38 @@ class TieSides(nn.Module):
 
 
 def mirror_observation(obs: torch.Tensor) -> torch.Tensor:
-    """The SPEC §2.3 observation of the left-right mirrored situation (last dim of 12).
+    """The SPEC §2.3 observation of the left-right mirrored situation (last dim of 12, or
+    12 + 2 (k - 1) with further obstacles observed).
 
     Mirroring the world about the robot's axis swaps the sides and negates the signed angles:
     ``φ_RT -> -φ_RT``, ``φ_RO -> -φ_RO``, ``V_L <-> V_R``, ``A_ω -> -A_ω``, slips
     ``(L1, L2) <-> (R1, R2)``; distances and ``A_x`` stay. With no obstacle detected
     (``D_RO`` at the detection radius, normalised value 1) ``φ_RO`` is the fixed π/2 of SPEC
-    §2.2, not a bearing, so it stays too. Applying it twice gives ``obs`` back.
+    §2.2, not a bearing, so it stays too; each further obstacle's ``(D, φ)`` pair is treated
+    the same way. Applying it twice gives ``obs`` back.
     (With ``noise.nearest_by_true_distance=true`` a detected obstacle can read exactly 30 m;
     it is then treated as not detected here, a boundary case of that evidence switch only.)
     """
     x = obs
     phi_ro = x[..., 3:4]
     phi_ro = torch.where(no_obstacle_detected(x), phi_ro, -phi_ro)
-    return torch.cat(
-        (
-            x[..., 0:2],
-            -x[..., 2:3],
-            phi_ro,
-            x[..., 5:6],
-            x[..., 4:5],
-            x[..., 6:7],
-            -x[..., 7:8],
-            x[..., 10:12],
-            x[..., 8:10],
-        ),
-        dim=-1,
-    )
+    parts = [
+        x[..., 0:2],
+        -x[..., 2:3],
+        phi_ro,
+        x[..., 5:6],
+        x[..., 4:5],
+        x[..., 6:7],
+        -x[..., 7:8],
+        x[..., 10:12],
+        x[..., 8:10],
+    ]
+    if x.shape[-1] > 12:  # further obstacles: (D, φ) pairs, φ negated where detected
+        more = x[..., 12:].unflatten(-1, (-1, 2))
+        d, phi = more[..., 0], more[..., 1]
+        phi = torch.where(d >= 1.0, phi, -phi)
+        parts.append(torch.stack((d, phi), dim=-1).flatten(-2))
+    return torch.cat(parts, dim=-1)
 
 
 def mirror_action(action: torch.Tensor) -> torch.Tensor:
@@ -109,14 +114,15 @@ def mirror_action(action: torch.Tensor) -> torch.Tensor:
 
 
 def swap_tracks_observation(obs: torch.Tensor) -> torch.Tensor:
-    """The observation with the front and rear track of each side swapped (last dim of 12).
+    """The observation with the front and rear track of each side swapped (last dim of 12, or
+    more: the further obstacles' values stay).
 
     Only the slips ``(L1, L2, R1, R2) -> (L2, L1, R2, R1)`` move: the side speeds, the
     accelerations and the geometry see side sums only. The physics treats the two tracks of a
     side alike (same load and contact, ``tests/test_dynamics.py``), so this is an exact symmetry
     of the task, as the left-right mirror is.
     """
-    return torch.cat((obs[..., :8], obs[..., [9, 8, 11, 10]]), dim=-1)
+    return torch.cat((obs[..., :8], obs[..., [9, 8, 11, 10]], obs[..., 12:]), dim=-1)
 
 
 def swap_tracks_action(action: torch.Tensor) -> torch.Tensor:

@@ -70,6 +70,7 @@ from deepsea_rl.evaluation.metrics import OUTCOMES as OUTCOME_NAMES
 from deepsea_rl.evaluation.metrics import classify_outcome
 from deepsea_rl.keys import DONE, TERMINAL
 from deepsea_rl.logging_utils import PhaseTimer, close_logger, make_logger
+from deepsea_rl.observation import observation_dim
 from deepsea_rl.replay import (
     augment_by_symmetry,
     make_replay_buffer,
@@ -194,12 +195,18 @@ def _env_config(cfg: Mapping[str, Any]) -> EnvConfig:
     return env_cfg
 
 
-def _make_learner(algo: AlgoConfig, device: torch.device) -> tuple[Any, Any, Any]:
-    """``(actor, TD3 loss, exploration policy)`` on ``device`` (draws the initial weights)."""
+def _make_learner(
+    algo: AlgoConfig, device: torch.device, obs_dim: int = 12
+) -> tuple[Any, Any, Any]:
+    """``(actor, TD3 loss, exploration policy)`` on ``device`` (draws the initial weights) for
+    observations of width ``obs_dim`` (12, more with ``env.observed_obstacles > 1``)."""
     actor = make_actor(
-        hidden=algo.actor_hidden, tie_sides=algo.actor_tie_sides, mirror=algo.actor_mirror
+        obs_dim,
+        hidden=algo.actor_hidden,
+        tie_sides=algo.actor_tie_sides,
+        mirror=algo.actor_mirror,
     ).to(device)
-    critics = make_critics(hidden=algo.critic_hidden, layer_norm=algo.critic_layer_norm)
+    critics = make_critics(obs_dim, hidden=algo.critic_hidden, layer_norm=algo.critic_layer_norm)
     critics = [c.to(device) for c in critics]
     loss = make_td3_loss(
         actor,
@@ -234,7 +241,7 @@ def build(cfg: Mapping[str, Any]) -> Components:
     torch.manual_seed(seed)
     env_cfg = _env_config(cfg)
     env = MiningEnv(env_cfg, seed=seed, device=device, compile_step=algo.env_compile_step)
-    actor, loss, policy = _make_learner(algo, device)
+    actor, loss, policy = _make_learner(algo, device, env.observation_dim)
     updater = make_target_updater(loss, tau=algo.tau)
     actor_opt, critic_opt = make_optimizers(
         loss, algo.actor_lr, algo.critic_lr, fused=algo.fused_adam
@@ -645,6 +652,7 @@ class _Trainer:
             unthrottle_actor(actor),
             list(self.algo.actor_hidden),
             self.cfg,
+            obs_dim=observation_dim(self.comp.env_config.observed_obstacles),
             tie_sides=self.algo.actor_tie_sides,
             mirror=self._deploy_mirror or self.algo.actor_mirror,
             throttle=self.train.deploy_throttle,

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -22,6 +23,7 @@ from deepsea_rl.evaluation.settings import (
     parse_protocols,
     settings_from_mapping,
 )
+from deepsea_rl.observation import observation_dim
 from deepsea_rl.policies import load_policy, policy_info
 
 __all__ = ["run_evaluation", "training_nstep"]
@@ -140,10 +142,29 @@ def _load(
         policy = load_policy(_policy_spec(cfg), env_config=settings.env)
     policy = policy.to(settings.device)
     info = policy_info(policy)
+    _match_observation(cfg, settings, info)
     if cfg.get("progress") and info.get("path"):  # which file a run directory resolved to
         frames = f", {info['frames']} env frames" if "frames" in info else ""
         print(f"policy: {info['path']}{frames}", file=sys.stderr)
     return policy, info
+
+
+def _match_observation(
+    cfg: Mapping[str, Any], settings: EvalSettings, info: Mapping[str, Any]
+) -> None:
+    """Set ``settings.env.observed_obstacles`` to the policy's (a trained actor's observation
+    width decides it), or raise if ``env.observed_obstacles`` was given and disagrees."""
+    wanted = info.get("observed_obstacles")
+    if not isinstance(wanted, int) or wanted == settings.env.observed_obstacles:
+        return
+    given = (cfg.get("env") or {}).get("observed_obstacles")  # null in evaluate.yaml
+    if given is not None:
+        raise EvaluationError(
+            f"env.observed_obstacles={given!r}, but the policy {info.get('path', '')!r} was "
+            f"trained with {wanted} observed obstacle(s) (observation width "
+            f"{observation_dim(wanted)}); leave env.observed_obstacles out to follow the policy"
+        )
+    settings.env = dataclasses.replace(settings.env, observed_obstacles=wanted)
 
 
 def _meta(

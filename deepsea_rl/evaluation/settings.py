@@ -118,7 +118,9 @@ def settings_from_mapping(cfg: Mapping[str, Any]) -> EvalSettings:
     """:class:`EvalSettings` from the evaluate.yaml keys ``trials seed env test``."""
     from deepsea_rl.hydra_config import env_config_from_hydra
 
-    env_section = cfg.get("env") or {}
+    env_section = dict(cfg.get("env") or {})
+    if env_section.get("observed_obstacles", 0) is None:  # null: follow the policy (run.py)
+        del env_section["observed_obstacles"]
     try:
         env = env_config_from_hydra({"env": dict(env_section)})
     except ValueError as err:
