@@ -202,3 +202,14 @@ def test_tiny_training_run_with_two_obstacles(tmp_path):
         policy_info(load_policy(str(tmp_path / "checkpoints" / "final.pt")))["observed_obstacles"]
         == 2
     )
+
+
+def test_protocols_refuse_a_policy_of_another_width(tmp_path):
+    """protocols.evaluate names the mismatch instead of failing inside the actor's matmul."""
+    from deepsea_rl.evaluation import protocols
+
+    path = save_checkpoint(
+        actor_payload(make_actor(14, 4, (8,)), (8,), {}, obs_dim=14), tmp_path / "a.pt"
+    )
+    with pytest.raises(EvaluationError, match="observes 2 obstacle.*observed_obstacles=1"):
+        protocols.evaluate(load_policy(str(path)), "straight", EvalSettings(trials=1))

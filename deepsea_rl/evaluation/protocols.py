@@ -190,8 +190,20 @@ def evaluate(
     settings: EvalSettings | None = None,
     progress_factory: Callable[[str, int, int], Callable[[int, int], None]] | None = None,
 ) -> dict[str, ProtocolResult]:
-    """Run several protocols (default: all) -> ``{name: ProtocolResult}`` in the given order."""
+    """Run several protocols (default: all) -> ``{name: ProtocolResult}`` in the given order.
+
+    A loaded policy that says how many obstacles it observes (``policy_info`` key
+    ``observed_obstacles``, from its checkpoint) must match ``settings.env.observed_obstacles``.
+    """
     settings = settings or EvalSettings()
+    info = getattr(policy, "policy_info", None) or {}
+    wanted = info.get("observed_obstacles") if isinstance(info, dict) else None
+    if isinstance(wanted, int) and wanted != settings.env.observed_obstacles:
+        raise EvaluationError(
+            f"the policy observes {wanted} obstacle(s) but settings.env.observed_obstacles="
+            f"{settings.env.observed_obstacles}; build the settings with "
+            f"EvalSettings(env=EnvConfig(observed_obstacles={wanted}))"
+        )
     return {
         name: run_protocol(name, policy, settings, progress_factory)
         for name in parse_protocols(protocols)
