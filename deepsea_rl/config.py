@@ -309,7 +309,7 @@ class EnvConfig:
     # the next waypoint plus the path beyond it), not to the next waypoint (SPEC §2.2 literal:
     # False). Single-target layouts (training, obstacles, multidir) are unaffected.
     path_goal_distance: bool = False
-    # [R] beyond SPEC: how many nearest obstacles the observation holds. 1 = SPEC §2.1 (12
+    # [R] beyond SPEC: how many nearest obstacles the observation holds. 1 = SPEC §2.3 (12
     # values); k > 1 appends (D_RO, φ_RO) of the 2nd ... k-th nearest (12 + 2 (k - 1) values).
     observed_obstacles: int = 1
     robot: RobotParams = field(default_factory=RobotParams)

@@ -73,11 +73,17 @@ class StepConstants:
     waypoint_pass_switch: bool = True
     nearest_by_true_distance: bool = False  # NoiseConfig switch (SPEC §2.1 literal: False)
     path_goal_distance: bool = False  # EnvConfig switch (SPEC §2.2 literal: False)
-    observed_obstacles: int = 1  # EnvConfig field (SPEC §2.1: 1)
+    observed_obstacles: int = 1  # EnvConfig field (SPEC §2.3: 1)
 
     @classmethod
     def from_config(cls, cfg: EnvConfig, physics: PhysicsConstants) -> StepConstants:
         r = cfg.robot
+        if cfg.observed_obstacles > 1 and cfg.noise.nearest_by_true_distance:
+            # EnvConfig refuses this at construction; fields changed afterwards land here
+            raise ValueError(
+                f"env.observed_obstacles={cfg.observed_obstacles} cannot be combined with "
+                "noise.nearest_by_true_distance=true (a diagnosis switch for one obstacle)"
+            )
         return cls(
             physics=physics,
             reward=cfg.reward,
@@ -521,7 +527,7 @@ class MiningEnv(EnvBase):
 
     @property
     def observation_dim(self) -> int:
-        """Width of ``"observation"``: 12 (SPEC §2.1), or 12 + 2 (k - 1) with
+        """Width of ``"observation"``: 12 (SPEC §2.3), or 12 + 2 (k - 1) with
         ``config.observed_obstacles = k``."""
         return observation_dim(self.config.observed_obstacles)
 

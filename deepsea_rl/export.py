@@ -1,7 +1,8 @@
 """Export the deterministic actor for use outside the Python training code.
 
-:func:`export_actor` writes the actor network (``observation [B, 12] -> action [B, 4]``, batch
-size dynamic) as a ``torch.export`` program (``.pt2``, loadable with ``torch.export.load`` from
+:func:`export_actor` writes the actor network (``observation [B, 12] -> action [B, 4]``, or
+``[B, 12 + 2 (k - 1)]`` for an actor trained with ``env.observed_obstacles=k``; batch size
+dynamic) as a ``torch.export`` program (``.pt2``, loadable with ``torch.export.load`` from
 Python, or AOTInductor/ExecuTorch pipelines) and optionally as TorchScript (``.ts``, loadable
 from C++ with ``torch::jit::load``). :func:`load_exported_actor` loads either back as a plain
 ``nn.Module`` taking and returning tensors.

@@ -10,7 +10,8 @@ physics, layouts, noise, reward), so a seed gives the same episode in both::
     obs, info = env.reset(seed=24)
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
-Spaces: observation ``Box(-1, 1, (12,), float32)`` (Eq. 9, layout in ``docs/ARCHITECTURE.md``);
+Spaces: observation ``Box(-1, 1, (12,), float32)`` (Eq. 9, layout in ``docs/ARCHITECTURE.md``;
+``(12 + 2 (k - 1),)`` with ``observed_obstacles=k``);
 action ``Box(-1, 1, (4,), float32)`` in the order L1 L2 R1 R2 (Eq. 10; values outside [-1, 1]
 are clipped, non-finite values raise ``ValueError``).
 

@@ -40,7 +40,7 @@ OBSERVATION_NAMES = (
 )
 
 
-#: Width of SPEC §2.1's observation (Eq. 9); one obstacle observed.
+#: Width of SPEC §2.3's observation (Eq. 9); one obstacle observed.
 SPEC_OBS_DIM = 12
 
 

@@ -1,7 +1,8 @@
 """Policies the evaluation protocols can run, behind the actor's interface.
 
-Every policy is a TensorDict module: it reads ``"observation"`` ``[B, 12]`` (and, if it says so in
-its ``in_keys``, privileged keys such as ``"pose"``, ``"target"`` or ``("layout", "obstacles")``
+Every policy is a TensorDict module: it reads ``"observation"`` ``[B, 12]`` (an actor trained
+with ``env.observed_obstacles=k``: ``[B, 12 + 2 (k - 1)]``; and, if it says so in its
+``in_keys``, privileged keys such as ``"pose"``, ``"target"`` or ``("layout", "obstacles")``
 that the evaluation rollout also puts in the tensordict) and writes ``"action"`` ``[B, 4]`` in
 ``[-1, 1]`` (tracks L1 L2 R1 R2). A policy may define ``bind(env)`` (or ``bind_env(env)``); the
 rollout calls it once, after the reset, with the :class:`~deepsea_rl.env.MiningEnv` it will drive
@@ -202,16 +203,31 @@ def _wrap_module(module: nn.Module) -> TensorDictModuleBase:
     return TensorDictModule(module, in_keys=["observation"], out_keys=["action"])
 
 
+def _width_candidates(policy: nn.Module) -> list[int]:
+    """Observed-obstacle counts ``k`` to try on a loaded module: the one its first 2-D weight's
+    input width names (an MLP actor's first layer), then 1 ... 8."""
+    guess: list[int] = []
+    try:
+        for param in policy.parameters():
+            if param.dim() == 2:
+                guess.append(observed_obstacles_of(int(param.shape[1])))
+                break
+    except (NotImplementedError, RuntimeError, ValueError):
+        guess = []
+    return guess + [k for k in range(1, 9) if k not in guess]
+
+
 def _check_module_io(policy: nn.Module, path: Path) -> int:
     """Run the module once on a dummy observation; it must write a finite [1, 4] action.
 
-    Tries the SPEC width 12 first, then 12 + 2 (k - 1) for k = 2, 3 (an actor trained with
-    ``env.observed_obstacles = k``); returns the ``k`` whose width the module takes.
+    Tries the width ``12 + 2 (k - 1)`` its first layer takes (an actor trained with
+    ``env.observed_obstacles = k``; the SPEC width 12 is k = 1), then k = 1 ... 8; returns the
+    ``k`` whose width the module takes.
     """
     from tensordict import TensorDict
 
     first: Exception | None = None
-    for k in (1, 2, 3):
+    for k in _width_candidates(policy):
         td = TensorDict({"observation": torch.zeros(1, observation_dim(k))}, batch_size=[1])
         try:
             with torch.no_grad():
@@ -227,8 +243,8 @@ def _check_module_io(policy: nn.Module, path: Path) -> int:
             )
         return k
     raise CheckpointError(
-        f"exported actor {str(path)!r} does not map a [1, {OBS_DIM}] observation (nor 14 or 16 "
-        f"wide) to an action ({type(first).__name__}: {first})"
+        f"exported actor {str(path)!r} does not map a [1, 12 + 2 (k - 1)] observation (k = 1 ... "
+        f"8 observed obstacles) to an action ({type(first).__name__}: {first})"
     ) from None
 
 

@@ -70,7 +70,7 @@ from deepsea_rl.evaluation.metrics import OUTCOMES as OUTCOME_NAMES
 from deepsea_rl.evaluation.metrics import classify_outcome
 from deepsea_rl.keys import DONE, TERMINAL
 from deepsea_rl.logging_utils import PhaseTimer, close_logger, make_logger
-from deepsea_rl.observation import observation_dim
+from deepsea_rl.observation import observation_dim, observed_obstacles_of
 from deepsea_rl.replay import (
     augment_by_symmetry,
     make_replay_buffer,
@@ -688,6 +688,15 @@ class _Trainer:
             resume, map_location=self.comp.device, allow_unsafe=unsafe
         )
         check_config_compatible(data["config"], self.cfg, RESUME_KEYS, file)
+        saved_width = data["actor_spec"].get("obs_dim", observation_dim(1))
+        width = observation_dim(self.comp.env_config.observed_obstacles)
+        if saved_width != width:  # older checkpoints lack env.observed_obstacles: 12 wide
+            raise CheckpointError(
+                f"checkpoint {str(file)!r} was trained on a {saved_width}-value observation, this "
+                f"run's env.observed_obstacles={self.comp.env_config.observed_obstacles} gives "
+                f"{width}; resume with env.observed_obstacles="
+                f"{observed_obstacles_of(saved_width)}"
+            )
         for group in ("env", "robot", "soil", "noise", "reward"):
             try:
                 check_config_compatible(data["config"], self.cfg, (group,), file)

@@ -202,6 +202,14 @@ def test_tiny_training_run_with_two_obstacles(tmp_path):
         policy_info(load_policy(str(tmp_path / "checkpoints" / "final.pt")))["observed_obstacles"]
         == 2
     )
+    final = tmp_path / "checkpoints" / "final.pt"
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        again = compose(
+            "config",
+            overrides=[*TINY_AGENT, "train.frames=384", "train.progress=false", f"resume={final}"],
+        )
+    with pytest.raises(CheckpointError, match="14-value observation.*env.observed_obstacles=2"):
+        train(again, run_dir=tmp_path / "resumed")
 
 
 def test_protocols_refuse_a_policy_of_another_width(tmp_path):
@@ -213,3 +221,29 @@ def test_protocols_refuse_a_policy_of_another_width(tmp_path):
     )
     with pytest.raises(EvaluationError, match="observes 2 obstacle.*observed_obstacles=1"):
         protocols.evaluate(load_policy(str(path)), "straight", EvalSettings(trials=1))
+
+
+def test_run_protocol_refuses_a_policy_of_another_width(tmp_path):
+    """run_protocol (the public per-protocol call) names the mismatch as well."""
+    from deepsea_rl.evaluation.protocols import run_protocol
+
+    path = save_checkpoint(
+        actor_payload(make_actor(14, 4, (8,)), (8,), {}, obs_dim=14), tmp_path / "a.pt"
+    )
+    with pytest.raises(EvaluationError, match="observes 2 obstacle.*observed_obstacles=1"):
+        run_protocol("straight", load_policy(str(path)), EvalSettings(trials=1))
+
+
+def test_exported_actor_of_four_obstacles_loads(tmp_path):
+    """An 18-wide exported actor (k = 4) loads; its first layer's width names k."""
+    actor = make_actor(18, 4, (8,))
+    policy = load_policy(str(export_actor(actor, tmp_path / "a.pt2")))
+    assert policy_info(policy)["observed_obstacles"] == 4
+
+
+def test_env_names_the_true_distance_switch_set_after_construction():
+    """A config mutated past EnvConfig's check is refused by the env, by name."""
+    cfg = EnvConfig(observed_obstacles=2)
+    cfg.noise.nearest_by_true_distance = True
+    with pytest.raises(ValueError, match="observed_obstacles=2 cannot be combined"):
+        MiningEnv(cfg)

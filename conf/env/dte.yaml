@@ -7,7 +7,7 @@ max_steps: 600  # control steps (0.5 s each) before timeout (Eq. 15 case 1)
 timeout_is_terminal: true  # paper default (Eq. 18); false = truncation, bootstrapped
 waypoint_pass_switch: true  # [R] paths: a passed waypoint counts as reached (LOS rule); false = SPEC §6 literal
 path_goal_distance: false  # [R] true: a path's D_RT is observed along the path to the goal (SPEC §2.2 literal: false)
-observed_obstacles: 1  # [R] nearest obstacles in the observation: 1 = SPEC §2.1 (12 values); 2 adds the 2nd nearest (14)
+observed_obstacles: 1  # [R] nearest obstacles in the observation: 1 = SPEC §2.3 (12 values); 2 adds the 2nd nearest (14)
 detection_radius: 30.0  # m, only obstacles closer than this are observed
 scenarios:  # ScenarioConfig (SPEC §4); angles in degrees, distances in m
   target_distance: 100.0  # m, target 100 m from the origin

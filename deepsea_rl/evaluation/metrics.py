@@ -352,7 +352,7 @@ def neighbour_gap(
     The closest obstacle is the argmin of ``per_obstacle_clearance`` ``[B, N]`` (from
     :func:`clearance_per_obstacle`; for a collision, the obstacle hit). The gap to another
     obstacle ``j`` is ``||c_j - c_k|| - R_j - R_k``: negative where the two overlap, below
-    ``2 R_eff`` a passage the robot does not fit through. The observation (SPEC §2.1) shows
+    ``2 R_eff`` a passage the robot does not fit through. The observation (SPEC §2.2–2.3) shows
     only the nearest obstacle, so small gaps are where a second one is hidden.
 
     Returns:

@@ -144,6 +144,19 @@ def reference_path(name: str) -> torch.Tensor:
     )
 
 
+def _check_observation_width(policy: nn.Module, settings: EvalSettings) -> None:
+    """A loaded policy that says how many obstacles it observes (``policy_info`` key
+    ``observed_obstacles``, from its checkpoint) must match ``settings.env.observed_obstacles``."""
+    info = getattr(policy, "policy_info", None) or {}
+    wanted = info.get("observed_obstacles") if isinstance(info, dict) else None
+    if isinstance(wanted, int) and wanted != settings.env.observed_obstacles:
+        raise EvaluationError(
+            f"the policy observes {wanted} obstacle(s) but settings.env.observed_obstacles="
+            f"{settings.env.observed_obstacles}; build the settings with "
+            f"EvalSettings(env=EnvConfig(observed_obstacles={wanted}))"
+        )
+
+
 def run_protocol(
     name: str,
     policy: nn.Module,
@@ -158,6 +171,7 @@ def run_protocol(
     settings = settings or EvalSettings()
     if name not in PROTOCOLS:
         raise EvaluationError(f"unknown protocol {name!r}; choose from {list(PROTOCOLS)}")
+    _check_observation_width(policy, settings)
     t0 = time.perf_counter()
     layout = protocol_layouts(name, settings)
     env_seed = protocol_seed(settings.seed, name) ^ 0x5EED
@@ -196,14 +210,7 @@ def evaluate(
     ``observed_obstacles``, from its checkpoint) must match ``settings.env.observed_obstacles``.
     """
     settings = settings or EvalSettings()
-    info = getattr(policy, "policy_info", None) or {}
-    wanted = info.get("observed_obstacles") if isinstance(info, dict) else None
-    if isinstance(wanted, int) and wanted != settings.env.observed_obstacles:
-        raise EvaluationError(
-            f"the policy observes {wanted} obstacle(s) but settings.env.observed_obstacles="
-            f"{settings.env.observed_obstacles}; build the settings with "
-            f"EvalSettings(env=EnvConfig(observed_obstacles={wanted}))"
-        )
+    _check_observation_width(policy, settings)
     return {
         name: run_protocol(name, policy, settings, progress_factory)
         for name in parse_protocols(protocols)

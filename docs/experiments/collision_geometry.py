@@ -9,7 +9,7 @@ the one it hit) and the surface gap ``g`` between that obstacle and its nearest 
 ``overlap`` (g < 0), ``closed`` (0 <= g < 2 R_eff: a passage the robot does not fit through),
 ``tight`` (2 R_eff <= g < 2 R_eff + 6 m), ``open`` (wider). It also counts how often the
 *true* nearest obstacle changes while one is within the detection radius (the observation,
-SPEC §2.1, shows only the nearest). Prints a Markdown table per directory and pooled: trials
+SPEC §2.2, shows only the nearest). Prints a Markdown table per directory and pooled: trials
 and collision rate per class, and the mean switch count of collisions and of the other trials.
 """
 
