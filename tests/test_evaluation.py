@@ -326,7 +326,10 @@ def test_report_and_config_defaults():
     assert "0.128" in text and "0.685" in text
     cfg = yaml.safe_load((ROOT / "conf" / "evaluate.yaml").read_text())
     defaults = EnvConfig().to_dict()
+    assert cfg["env"]["observed_obstacles"] is None  # null: the policy's own width decides
     for section, values in cfg["env"].items():
+        if section == "observed_obstacles":
+            continue
         for key, value in values.items():
             assert defaults[section][key] == value, (section, key)
     assert tuple(cfg["test"]["directions_deg"]) == DIRECTIONS_DEG
