@@ -210,8 +210,7 @@ def evaluate(
     ``observed_obstacles``, from its checkpoint) must match ``settings.env.observed_obstacles``.
     """
     settings = settings or EvalSettings()
-    _check_observation_width(policy, settings)
-    return {
+    return {  # run_protocol checks the observation width before the first rollout
         name: run_protocol(name, policy, settings, progress_factory)
         for name in parse_protocols(protocols)
     }
