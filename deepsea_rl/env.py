@@ -37,7 +37,7 @@ from deepsea_rl.dynamics import (
 from deepsea_rl.observation import (
     build_observation,
     nearest_obstacle,
-    next_nearest_obstacles,
+    nearest_obstacles,
     observation_dim,
     relative_bearing,
     sensor_noise,
@@ -154,23 +154,22 @@ def observe(
     d_rt, phi_rt = relative_bearing(pos, robot.heading, target)
     if path_after is not None:
         d_rt = d_rt + path_after
+    more_d = more_phi = None
     if noise is not None and c.nearest_by_true_distance and obs_xy.shape[-2] > 0:
         d_ro, phi_ro = _observe_true_nearest(robot, pos, obstacles, obs_xy, mask, c)
-    else:
-        d_ro, phi_ro, nearest = nearest_obstacle(
-            pos, robot.heading, obs_xy, obstacles[..., 2], mask, c.detection_radius
-        )
-    more_d = more_phi = None
-    if c.observed_obstacles > 1:  # EnvConfig rules out nearest_by_true_distance here
-        more_d, more_phi = next_nearest_obstacles(
+    elif c.observed_obstacles > 1:  # EnvConfig rules out nearest_by_true_distance here
+        d_ro, phi_ro, more_d, more_phi = nearest_obstacles(
             pos,
             robot.heading,
             obs_xy,
             obstacles[..., 2],
             mask,
             c.detection_radius,
-            nearest,
-            c.observed_obstacles - 1,
+            c.observed_obstacles,
+        )
+    else:
+        d_ro, phi_ro, _ = nearest_obstacle(
+            pos, robot.heading, obs_xy, obstacles[..., 2], mask, c.detection_radius
         )
     hb = c.physics.half_gauge
     v_left = robot.speed - robot.yaw_rate * hb

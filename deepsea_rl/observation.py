@@ -16,6 +16,7 @@ __all__ = [
     "wrap_angle",
     "relative_bearing",
     "nearest_obstacle",
+    "nearest_obstacles",
     "next_nearest_obstacles",
     "build_observation",
     "observation_dim",
@@ -90,6 +91,54 @@ def relative_bearing(
     return dist, angle
 
 
+def _surface_and_bearing(
+    robot_xy: torch.Tensor,
+    heading: torch.Tensor,
+    obstacles_xy: torch.Tensor,
+    radius: torch.Tensor,
+    mask: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(surface distance [B, M] (m; +inf where masked), bearing [B, M] (rad))``."""
+    dist, angle = relative_bearing(robot_xy, heading, obstacles_xy)
+    return torch.where(mask, dist - radius, math.inf), angle
+
+
+def _pick(
+    surface: torch.Tensor, angle: torch.Tensor, detection_radius: float, none_angle: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The smallest ``surface`` per row: ``(D [B], φ [B], its column [B], detected [B])``."""
+    # argmin + gather rather than min(dim=): the latter is ~1000x slower on tiny [B, 3] inputs
+    # with 2 intra-op threads on a busy CPU (measured in bench/env_throughput.py)
+    idx = surface.argmin(dim=-1)
+    d_min = surface.gather(-1, idx.unsqueeze(-1)).squeeze(-1)
+    detected = d_min < detection_radius
+    phi = angle.gather(-1, idx.unsqueeze(-1)).squeeze(-1)
+    d = torch.where(detected, d_min, detection_radius)
+    return d, torch.where(detected, phi, none_angle), idx, detected
+
+
+def _later_picks(
+    surface: torch.Tensor,
+    angle: torch.Tensor,
+    first: torch.Tensor,
+    count: int,
+    detection_radius: float,
+    none_angle: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(D [B, count], φ [B, count])`` of the picks after column ``first`` [B], each one left
+    out once picked (:func:`_pick`'s rules)."""
+    cols = torch.arange(surface.shape[-1], device=surface.device)
+    taken = cols == first.unsqueeze(-1)
+    ds, phis = [], []
+    for _ in range(count):
+        surface = torch.where(taken, math.inf, surface)
+        d, phi, idx, _ = _pick(surface, angle, detection_radius, none_angle)
+        ds.append(d)
+        phis.append(phi)
+        taken = cols == idx.unsqueeze(-1)
+    return torch.stack(ds, dim=-1), torch.stack(phis, dim=-1)
+
+
 def nearest_obstacle(
     robot_xy: torch.Tensor,
     heading: torch.Tensor,
@@ -112,17 +161,47 @@ def nearest_obstacle(
             torch.full_like(full, none_angle),
             torch.full((batch,), -1, dtype=torch.int64, device=robot_xy.device),
         )
-    dist, angle = relative_bearing(robot_xy, heading, obstacles_xy)
-    surface = torch.where(mask, dist - radius, math.inf)
-    # argmin + gather rather than min(dim=): the latter is ~1000x slower on tiny [B, 3] inputs
-    # with 2 intra-op threads on a busy CPU (measured in bench/env_throughput.py)
-    idx = surface.argmin(dim=-1)
-    d_min = surface.gather(-1, idx.unsqueeze(-1)).squeeze(-1)
-    detected = d_min < detection_radius
-    phi = angle.gather(-1, idx.unsqueeze(-1)).squeeze(-1)
-    d_ro = torch.where(detected, d_min, detection_radius)
-    phi = torch.where(detected, phi, none_angle)
+    surface, angle = _surface_and_bearing(robot_xy, heading, obstacles_xy, radius, mask)
+    d_ro, phi, idx, detected = _pick(surface, angle, detection_radius, none_angle)
     return d_ro, phi, torch.where(detected, idx, -1)
+
+
+def nearest_obstacles(
+    robot_xy: torch.Tensor,
+    heading: torch.Tensor,
+    obstacles_xy: torch.Tensor,
+    radius: torch.Tensor,
+    mask: torch.Tensor,
+    detection_radius: float,
+    count: int,
+    none_angle: float = math.pi / 2,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The ``count`` nearest obstacles from one distance computation (``env.observed_obstacles``).
+
+    Returns ``(D_RO [B], φ_RO [B], D [B, count - 1], φ [B, count - 1])``: the first two exactly
+    :func:`nearest_obstacle`'s, then the 2nd ... ``count``-th nearest as
+    :func:`next_nearest_obstacles` gives them.
+    """
+    if obstacles_xy.shape[-2] == 0 or count == 1:
+        d_ro, phi_ro, nearest = nearest_obstacle(
+            robot_xy, heading, obstacles_xy, radius, mask, detection_radius, none_angle
+        )
+        more_d, more_phi = next_nearest_obstacles(
+            robot_xy,
+            heading,
+            obstacles_xy,
+            radius,
+            mask,
+            detection_radius,
+            nearest,
+            count - 1,
+            none_angle,
+        )
+        return d_ro, phi_ro, more_d, more_phi
+    surface, angle = _surface_and_bearing(robot_xy, heading, obstacles_xy, radius, mask)
+    d_ro, phi_ro, idx, _ = _pick(surface, angle, detection_radius, none_angle)
+    more_d, more_phi = _later_picks(surface, angle, idx, count - 1, detection_radius, none_angle)
+    return d_ro, phi_ro, more_d, more_phi
 
 
 def next_nearest_obstacles(
@@ -143,26 +222,13 @@ def next_nearest_obstacles(
     obstacle ``nearest`` [B] (its index, -1 for none) and each one picked before are left out.
     """
     batch = robot_xy.shape[0]
-    d_out = torch.full(
-        (batch, count), detection_radius, dtype=robot_xy.dtype, device=robot_xy.device
-    )
-    phi_out = torch.full_like(d_out, none_angle)
     if obstacles_xy.shape[-2] == 0 or count == 0:
-        return d_out, phi_out
-    dist, angle = relative_bearing(robot_xy, heading, obstacles_xy)
-    surface = torch.where(mask, dist - radius, math.inf)
-    cols = torch.arange(surface.shape[-1], device=surface.device)
-    taken = cols == nearest.unsqueeze(-1)
-    ds, phis = [], []
-    for _ in range(count):
-        surface = torch.where(taken, math.inf, surface)
-        idx = surface.argmin(dim=-1, keepdim=True)
-        d_min = surface.gather(-1, idx).squeeze(-1)
-        detected = d_min < detection_radius
-        ds.append(torch.where(detected, d_min, detection_radius))
-        phis.append(torch.where(detected, angle.gather(-1, idx).squeeze(-1), none_angle))
-        taken = cols == idx
-    return torch.stack(ds, dim=-1), torch.stack(phis, dim=-1)
+        d_out = torch.full(
+            (batch, count), detection_radius, dtype=robot_xy.dtype, device=robot_xy.device
+        )
+        return d_out, torch.full_like(d_out, none_angle)
+    surface, angle = _surface_and_bearing(robot_xy, heading, obstacles_xy, radius, mask)
+    return _later_picks(surface, angle, nearest, count, detection_radius, none_angle)
 
 
 def build_observation(

@@ -20,6 +20,7 @@ from deepsea_rl.export import export_actor
 from deepsea_rl.gym_env import DeepSeaMiningEnv
 from deepsea_rl.observation import (
     nearest_obstacle,
+    nearest_obstacles,
     next_nearest_obstacles,
     observation_dim,
     observed_obstacles_of,
@@ -72,6 +73,27 @@ def test_next_nearest_obstacles_hand_computed():
     assert d.tolist() == [[17.0, 30.0]]
     assert phi[0, 0].item() == pytest.approx(-math.pi / 2)
     assert phi[0, 1].item() == pytest.approx(math.pi / 2)
+
+
+@pytest.mark.parametrize("count", [1, 2, 3, 5])
+def test_nearest_obstacles_is_both_functions_from_one_computation(count):
+    """nearest_obstacles(k) equals nearest_obstacle + next_nearest_obstacles(k - 1) bit for bit
+    (random scenes, masked slots, nothing detected, no obstacles at all)."""
+    g = torch.Generator().manual_seed(count)
+    b, m = 64, 4
+    robot = torch.rand(b, 2, generator=g) * 60 - 30
+    heading = torch.rand(b, generator=g) * 6 - 3
+    xy = torch.rand(b, m, 2, generator=g) * 80 - 40
+    radius = torch.rand(b, m, generator=g) * 5 + 1
+    mask = torch.rand(b, m, generator=g) > 0.25
+    none = (robot, heading, xy[:, :0], radius[:, :0], mask[:, :0])  # no obstacle slots
+    for args in ((robot, heading, xy, radius, mask), none):
+        d0, p0, idx = nearest_obstacle(*args, 30.0)
+        d1, p1 = next_nearest_obstacles(*args, 30.0, idx, count - 1)
+        d, p, more_d, more_p = nearest_obstacles(*args, 30.0, count)
+        assert torch.equal(d, d0) and torch.equal(p, p0)
+        assert more_d.shape == (b, count - 1)
+        assert torch.equal(more_d, d1) and torch.equal(more_p, p1)
 
 
 def test_next_nearest_obstacles_skips_masked_and_missing():
