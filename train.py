@@ -4,6 +4,8 @@
     python train.py -m env=roe,ope,dte algo.nstep=1,2,3,4,5,6 seed=1,2,3   # sequential sweep
     python train.py -m hydra/launcher=joblib hydra.launcher.n_jobs=2 algo.nstep=1,5
     python train.py resume=outputs/2025-01-01/12-00-00       # continue a run (same overrides)
+    python train.py env=dte algo.nstep=5 train.population=2  # 2 learners, one per core; the
+                                                             # better validated one is kept
     python train.py -m +study=evaluate algo.nstep=1,5 seed=1,2,3   # study: README "Studies"
 
 Config: conf/config.yaml (groups env, robot, soil, noise, reward, algo, logger). See
@@ -38,15 +40,16 @@ import hydra  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
 from deepsea_rl.checkpoint import CheckpointError  # noqa: E402
+from deepsea_rl.population import PopulationError, population_size, train_population  # noqa: E402
 from deepsea_rl.training import train  # noqa: E402
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg: DictConfig) -> dict | float:
-    """Hydra entry point: one training run in Hydra's output directory."""
+    """Hydra entry point: one training run (or a population of them) in Hydra's output dir."""
     try:
-        summary = train(cfg)
-    except (CheckpointError, ValueError) as err:
+        summary = train_population(cfg) if population_size(cfg) > 1 else train(cfg)
+    except (CheckpointError, PopulationError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         raise SystemExit(2) from None
     if summary["interrupted"]:

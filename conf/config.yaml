@@ -56,6 +56,11 @@ train:
   # true: at every validation save both actors as checkpoints/validation/<frames>_{online,target}.pt
   # (actor-only; each loads in evaluate.py), to compare them or re-select a checkpoint later
   validation_snapshots: false
+  # >1: train this many independent runs side by side (member i: seed + 1000 i, a process each
+  # under members/<i>/) and keep the one whose best.pt has the highest validation score: its
+  # best.pt / final.pt / export are copied into this run dir (deepsea_rl/population.py)
+  population: 1
+  population_jobs: null  # members at once (null: one per CPU core, at most population)
   # validation: the deterministic actor on a fixed set (seeds no test protocol uses), one batch
   validate_every_frames: 100000  # run it every this many env frames (null or 0 = off)
   validation:  # rows of each group in the validation batch (see deepsea_rl/validation.py)

@@ -400,6 +400,8 @@ class TrainConfig:
     deploy_balance_bearing: tuple[float, float] | list[float] = BALANCE_BEARING
     validation_snapshots: bool = False
     validation: ValidationSettings | Mapping[str, Any] | None = None
+    population: int = 1
+    population_jobs: int | None = None
 
     def __post_init__(self) -> None:
         self._check_length()
@@ -470,6 +472,15 @@ class TrainConfig:
             f"train.deploy_throttle must be true, false or balanced, got {throttle!r}",
         )
         check_bearing_band(self.deploy_balance_bearing, "train.deploy_balance_bearing")
+        pop, jobs = self.population, self.population_jobs
+        _need(
+            _is_int(pop) and pop >= 1,
+            f"train.population must be an integer >= 1, got {pop!r}",
+        )
+        _need(
+            jobs is None or (_is_int(jobs) and jobs >= 1),
+            f"train.population_jobs must be null or an integer >= 1, got {jobs!r}",
+        )
         ck_frames, ck_min = self.checkpoint_every_frames, self.checkpoint_every_minutes
         _need(
             ck_frames is None or (_is_int(ck_frames) and ck_frames >= 0),

@@ -25,6 +25,7 @@ from deepsea_rl.evaluation.settings import (
 )
 from deepsea_rl.observation import observation_dim
 from deepsea_rl.policies import load_policy, policy_info
+from deepsea_rl.population import chosen_member_dir
 
 __all__ = ["run_evaluation", "training_nstep"]
 
@@ -46,11 +47,17 @@ def training_nstep(config: Any) -> int | None:
 
 
 def _guess_run_dir(policy_path: str | None) -> Path | None:
-    """The training run directory above a checkpoint: one with ``.hydra`` or CSV scalar logs."""
+    """The training run directory above a checkpoint: one with ``.hydra`` or CSV scalar logs.
+
+    In a population's run directory (``train.population``) it is the chosen member's.
+    """
     if not policy_path:
         return None
     p = Path(policy_path).resolve()
     for parent in list(p.parents)[:3]:
+        member = chosen_member_dir(parent)  # a population's curves: its chosen member's
+        if member is not None and member.is_dir():
+            return member
         if (
             (parent / ".hydra").is_dir()
             or any(parent.glob("*/scalars"))

@@ -1,0 +1,392 @@
+"""Independent learners side by side, the best validated one kept (``train.population``).
+
+``python train.py env=dte algo.nstep=5 train.population=2`` trains two complete, independent
+runs at once, one process each (``train.population_jobs`` at a time, default one per core),
+and keeps the member whose ``best.pt`` has the highest validation score
+(:mod:`deepsea_rl.validation`; the validation set does not depend on the training seed, so the
+scores compare like with like). Member ``i`` is exactly the run ``python train.py seed=<seed +
+1000 i> ...`` with the same other settings: member 0 is the plain run of ``seed``, and the
+stride keeps the members of seeds 0 … 999 apart, so a sweep over ``seed`` never trains one
+member twice.
+
+The run directory then holds::
+
+    members/<i>/                 a complete run directory per member (its own logs, checkpoints)
+    members/<i>/train.log        the member's stdout and stderr
+    checkpoints/best.pt          copy of the chosen member's best.pt (what evaluate.py takes)
+    checkpoints/final.pt         copy of the chosen member's final.pt
+    actor_exported.pt2           copy of the chosen member's export (if it wrote one)
+    population.json              every member's seed, score, frames and outcome; the choice
+    summary.json                 the chosen member's summary plus the population block
+
+Why (docs/experiments.md, "Two learners, the better validated one kept"): the default run's
+test results vary more between seeds than between most settings tried, and the validation
+score ranks the seeds' actors well enough to avoid the worst ones, at the cost of the second
+core that a one-learner run leaves idle.
+
+:func:`select_member` redoes the choice from the members' ``summary.json`` (e.g. after resuming
+a member by hand: ``python train.py resume=<run>/members/<i>``), ``python -m deepsea_rl.population
+select <run dir>`` from the shell.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+#: Member ``i`` trains with ``seed + SEED_STRIDE * i``.
+SEED_STRIDE = 1000
+#: Files of the chosen member copied into the population's run directory.
+CHOSEN_FILES = ("checkpoints/best.pt", "checkpoints/final.pt", "actor_exported.pt2")
+MEMBERS_DIR = "members"
+MEMBER_CONFIG = "member_config.json"
+RECORD = "population.json"
+
+
+class PopulationError(RuntimeError):
+    """A population run cannot go on (a member failed, nothing validated, a bad directory)."""
+
+
+def population_size(cfg: Mapping[str, Any]) -> int:
+    """``train.population`` of a composed config (1 when absent; bad values raise by name)."""
+    value = (cfg.get("train") or {}).get("population", 1)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"train.population must be an integer >= 1, got {value!r}")
+    return value
+
+
+def member_seeds(seed: int, size: int) -> list[int]:
+    """The training seeds of a population of ``size`` for ``seed``: ``seed + 1000 i``."""
+    return [int(seed) + SEED_STRIDE * i for i in range(size)]
+
+
+def member_config(plain: Mapping[str, Any], index: int) -> dict[str, Any]:
+    """Member ``index``'s config: the population's with its seed, population 1, no bar."""
+    cfg = json.loads(json.dumps(plain))
+    cfg["seed"] = member_seeds(plain["seed"], index + 1)[index]
+    cfg["train"]["population"] = 1
+    cfg["train"]["population_jobs"] = None
+    cfg["train"]["progress"] = False
+    return cfg
+
+
+@dataclass
+class _Member:
+    index: int
+    seed: int
+    run_dir: Path
+    process: subprocess.Popen | None = None
+    returncode: int | None = None
+    started: float | None = None
+    seconds: float | None = None
+
+
+def _check(plain: Mapping[str, Any], size: int) -> int:
+    """The number of members run at once; raises ValueError for settings a population refuses."""
+    train = plain["train"]
+    if plain.get("resume"):
+        raise ValueError(
+            f"train.population={size} cannot resume a run (resume={plain['resume']!r}); resume "
+            f"each member with python train.py resume=<run>/{MEMBERS_DIR}/<i>, then python -m "
+            "deepsea_rl.population select <run>"
+        )
+    if not train.get("validate_every_frames"):
+        raise ValueError(
+            f"train.population={size} keeps the member with the best validation score, but "
+            f"train.validate_every_frames is {train.get('validate_every_frames')!r} (off); "
+            "set it (default 100000)"
+        )
+    if isinstance(plain.get("seed"), bool) or not isinstance(plain.get("seed"), int):
+        raise ValueError(f"seed must be an integer, got {plain.get('seed')!r}")
+    jobs = train.get("population_jobs")
+    if jobs is None:
+        return max(1, min(size, os.cpu_count() or 1))
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"train.population_jobs must be null or an integer >= 1, got {jobs!r}")
+    return min(jobs, size)
+
+
+def _start(member: _Member, cfg: Mapping[str, Any]) -> None:
+    member.run_dir.mkdir(parents=True, exist_ok=True)
+    (member.run_dir / MEMBER_CONFIG).write_text(json.dumps(cfg, indent=2))
+    env = dict(os.environ)
+    env.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as train.py sets it
+    log = open(member.run_dir / "train.log", "w")  # noqa: SIM115 (closed with the process)
+    member.process = subprocess.Popen(
+        [sys.executable, "-m", "deepsea_rl.population", "member", str(member.run_dir)],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        env=env,
+    )
+    log.close()  # the child holds its own descriptor
+    member.started = time.perf_counter()
+
+
+def _frames_done(member: _Member) -> int:
+    """The member's latest logged env-frame count (CSV logger; 0 if none yet)."""
+    best = 0
+    for f in member.run_dir.glob("logs/*/scalars/train/frames.csv"):
+        try:
+            last = f.read_text().strip().splitlines()[-1]
+            best = max(best, int(float(last.split(",")[1])))
+        except (OSError, IndexError, ValueError):
+            continue
+    return best
+
+
+def _tail(path: Path, lines: int = 15) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return "(no log)"
+
+
+def _run_members(
+    members: list[_Member],
+    configs: list[dict[str, Any]],
+    jobs: int,
+    progress: bool,
+    total_frames: int | None,
+) -> tuple[int | None, int | None]:
+    """Run the members, ``jobs`` at a time.
+
+    Returns ``(signal number if interrupted, index of the first member that failed)``.
+    """
+    stop: dict[str, Any] = {"signal": None, "failed": None}
+
+    def _interrupt_all() -> None:
+        for m in members:
+            if m.process is not None and m.returncode is None:
+                m.process.send_signal(signal.SIGINT)  # each member checkpoints and exits
+
+    def _forward(signum: int, _frame: Any) -> None:
+        stop["signal"] = signum
+        _interrupt_all()
+
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old[sig] = signal.signal(sig, _forward)
+        except ValueError:  # not the main thread
+            pass
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(
+            total=total_frames * len(members) if total_frames else None,
+            unit="frame",
+            dynamic_ncols=True,
+            mininterval=2.0,
+            desc=f"population of {len(members)}, {jobs} at a time",
+        )
+    waiting = list(members)
+    try:
+        while True:
+            running = [m for m in members if m.process is not None and m.returncode is None]
+            while waiting and len(running) < jobs and stop["signal"] is None:
+                m = waiting.pop(0)
+                _start(m, configs[m.index])
+                running.append(m)
+            for m in running:
+                rc = m.process.poll()  # type: ignore[union-attr]
+                if rc is not None:
+                    m.returncode = rc
+                    m.seconds = time.perf_counter() - (m.started or 0.0)
+                    if rc != 0 and stop["signal"] is None and stop["failed"] is None:
+                        stop["failed"] = m.index  # no point in finishing the others: stop them
+                        waiting.clear()
+                        _interrupt_all()
+            if bar is not None:
+                bar.n = sum(_frames_done(m) for m in members)
+                bar.set_postfix_str(
+                    f"finished {sum(m.returncode is not None for m in members)}/{len(members)}"
+                )
+                bar.refresh()
+            if all(m.returncode is not None for m in members if m.process is not None) and (
+                not waiting or stop["signal"] is not None
+            ):
+                return stop["signal"], stop["failed"]
+            time.sleep(1.0)
+    finally:
+        if bar is not None:
+            bar.close()
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+def _member_summary(run_dir: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads((run_dir / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def select_member(run_dir: str | Path) -> dict[str, Any]:
+    """Choose the member with the highest ``best_score`` and copy its files up; returns the record.
+
+    Ties keep the lower index. Reads ``<run_dir>/members/<i>/summary.json``; writes
+    ``population.json`` and copies :data:`CHOSEN_FILES` into ``run_dir``. Raises
+    :class:`PopulationError` when there are no members or none has a validation score.
+    """
+    run_dir = Path(run_dir)
+    member_dirs = sorted(
+        (p for p in (run_dir / MEMBERS_DIR).glob("*") if p.is_dir() and p.name.isdigit()),
+        key=lambda p: int(p.name),
+    )
+    if not member_dirs:
+        raise PopulationError(f"{str(run_dir)!r} has no {MEMBERS_DIR}/<i>/ run directories")
+    rows = []
+    for d in member_dirs:
+        s = _member_summary(d) or {}
+        cfg = {}
+        try:
+            cfg = json.loads((d / MEMBER_CONFIG).read_text())
+        except (OSError, ValueError):
+            pass
+        rows.append(
+            {
+                "index": int(d.name),
+                "seed": cfg.get("seed"),
+                "run_dir": str(d),
+                "best_score": s.get("best_score"),
+                "best_frames": s.get("best_frames"),
+                "frames": s.get("frames"),
+                "stop_reason": s.get("stop_reason"),
+                "train_seconds": s.get("train_seconds"),
+            }
+        )
+    scored = [r for r in rows if isinstance(r["best_score"], (int, float))]
+    if not scored:
+        raise PopulationError(
+            f"no member of {str(run_dir)!r} has a validation score (summary.json best_score); "
+            "did they run long enough to validate once (train.validate_every_frames)?"
+        )
+    chosen = max(scored, key=lambda r: (r["best_score"], -r["index"]))
+    src = Path(chosen["run_dir"])
+    (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+    copied = []
+    for name in CHOSEN_FILES:
+        if (src / name).is_file():
+            shutil.copyfile(src / name, run_dir / name)
+            copied.append(name)
+    record = {
+        "chosen": chosen["index"],
+        "chosen_seed": chosen["seed"],
+        "chosen_run_dir": chosen["run_dir"],
+        "rule": "highest best_score (validation score of each member's best.pt); ties: lower index",
+        "copied": copied,
+        "members": rows,
+    }
+    (run_dir / RECORD).write_text(json.dumps(record, indent=2))
+    return record
+
+
+def chosen_member_dir(run_dir: str | Path) -> Path | None:
+    """The chosen member's run directory if ``run_dir`` is a population's, else ``None``."""
+    try:
+        record = json.loads((Path(run_dir) / RECORD).read_text())
+        return Path(record["chosen_run_dir"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def train_population(cfg: Any, run_dir: str | Path | None = None) -> dict[str, Any]:
+    """Train ``train.population`` members side by side and keep the best validated one.
+
+    Returns the chosen member's summary with ``run_dir``/``checkpoint``/``best_checkpoint``
+    pointing at the copies in ``run_dir`` and a ``population`` block (:func:`select_member`'s
+    record). Raises ``ValueError`` for bad settings and :class:`PopulationError` when a member
+    fails (its log's tail in the message; the other members are stopped, their ``last.pt``
+    kept).
+    """
+    from deepsea_rl.training import _plain_cfg, _run_dir, validate_config
+
+    plain = _plain_cfg(cfg)
+    validate_config(plain)  # bad values raise before anything starts
+    size = population_size(plain)
+    jobs = _check(plain, size)
+    out = _run_dir(run_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    seeds = member_seeds(plain["seed"], size)
+    members = [_Member(i, s, out / MEMBERS_DIR / str(i)) for i, s in enumerate(seeds)]
+    configs = [member_config(plain, i) for i in range(size)]
+    print(
+        f"population of {size} (seeds {seeds}), {jobs} at a time, in {out / MEMBERS_DIR}",
+        flush=True,
+    )
+    start = time.perf_counter()
+    sig, failed = _run_members(
+        members, configs, jobs, bool(plain["train"].get("progress")), plain["train"].get("frames")
+    )
+    if failed is not None:
+        m = members[failed]
+        raise PopulationError(
+            f"population member {m.index} (seed {m.seed}) exited with code {m.returncode}; "
+            f"its log {m.run_dir / 'train.log'} ends:\n{_tail(m.run_dir / 'train.log')}"
+        )
+    if sig is not None:
+        return {
+            "interrupted": True,
+            "stop_reason": signal.Signals(sig).name,
+            "signal": sig,
+            "checkpoint": str(out / MEMBERS_DIR),
+            "run_dir": str(out),
+        }
+    record = select_member(out)
+    summary = dict(_member_summary(Path(record["chosen_run_dir"])) or {})
+    summary.update(
+        run_dir=str(out),
+        checkpoint=str(out / "checkpoints" / "final.pt"),
+        best_checkpoint=str(out / "checkpoints" / "best.pt"),
+        population=record,
+        population_seconds=time.perf_counter() - start,
+    )
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    scores = ", ".join(f"seed {r['seed']}: {r['best_score']}" for r in record["members"])
+    print(f"population: kept member {record['chosen']} (seed {record['chosen_seed']}); {scores}")
+    return summary
+
+
+def _member_main(run_dir: str) -> int:
+    """Child process: one member's training run from its ``member_config.json``."""
+    from deepsea_rl.checkpoint import CheckpointError
+    from deepsea_rl.training import train
+
+    cfg = json.loads((Path(run_dir) / MEMBER_CONFIG).read_text())
+    try:
+        summary = train(cfg, run_dir=run_dir)
+    except (CheckpointError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 128 + int(summary["signal"]) if summary.get("interrupted") else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m deepsea_rl.population select <run dir>`` (``member`` is internal)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) == 2 and args[0] == "member":
+        return _member_main(args[1])
+    if len(args) == 2 and args[0] == "select":
+        try:
+            record = select_member(args[1])
+        except PopulationError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        print(json.dumps(record, indent=2))
+        return 0
+    print("usage: python -m deepsea_rl.population select <run dir>", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,175 @@
+"""train.population: independent members side by side, the best validated one kept."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from deepsea_rl.checkpoint import load_checkpoint
+from deepsea_rl.population import (
+    PopulationError,
+    chosen_member_dir,
+    main,
+    member_config,
+    member_seeds,
+    population_size,
+    select_member,
+    train_population,
+)
+from deepsea_rl.training import train
+
+ROOT = Path(__file__).resolve().parents[1]
+VAL = "{roe: 2, ope: 2, straight: 1, s_path: 1, seed: 3}"
+
+
+def _cfg(*overrides: str):
+    from test_training import TINY
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose(
+            "config",
+            overrides=[
+                *TINY,
+                "train.validate_every_frames=160",
+                f"train.validation={VAL}",
+                "train.export=false",
+                "train.checkpoint_every_minutes=null",
+                *overrides,
+            ],
+        )
+
+
+@pytest.fixture(scope="module")
+def population(tmp_path_factory):
+    """A population of 2 tiny runs (seed 5: members 5 and 1005) and its summary."""
+    run = tmp_path_factory.mktemp("population")
+    summary = train_population(_cfg("seed=5", "train.population=2"), run_dir=run)
+    return run, summary
+
+
+def _weights(path: Path) -> dict:
+    return load_checkpoint(path)["actor"]
+
+
+def test_member_seeds_and_configs() -> None:
+    """Member i trains with seed + 1000 i, population 1 and no bar; the rest is unchanged."""
+    assert member_seeds(7, 3) == [7, 1007, 2007]
+    plain = {"seed": 7, "train": {"population": 3, "progress": True, "frames": 10}, "algo": {}}
+    cfg = member_config(plain, 2)
+    assert cfg["seed"] == 2007 and cfg["train"]["population"] == 1
+    assert cfg["train"]["progress"] is False and cfg["train"]["frames"] == 10
+    assert plain["seed"] == 7 and plain["train"]["population"] == 3  # not modified
+
+
+def test_population_keeps_the_member_with_the_best_score(population) -> None:
+    """The copied best.pt/final.pt are the highest-scoring member's; population.json says so."""
+    run, summary = population
+    record = json.loads((run / "population.json").read_text())
+    members = record["members"]
+    assert [m["seed"] for m in members] == [5, 1005]
+    scores = [m["best_score"] for m in members]
+    chosen = max(range(2), key=lambda i: (scores[i], -i))
+    assert record["chosen"] == chosen and summary["population"]["chosen"] == chosen
+    src = run / "members" / str(chosen)
+    for name in ("best.pt", "final.pt"):
+        assert (run / "checkpoints" / name).read_bytes() == (
+            src / "checkpoints" / name
+        ).read_bytes()
+    assert summary["best_score"] == scores[chosen]
+    assert summary["best_checkpoint"] == str(run / "checkpoints" / "best.pt")
+    assert chosen_member_dir(run) == src
+    assert json.loads((run / "summary.json").read_text())["population"]["chosen"] == chosen
+
+
+def test_member_is_the_plain_run_of_its_seed(population, tmp_path) -> None:
+    """Member 1 of seed 5 gives the same weights and score as train(seed=1005) in-process."""
+    run, _ = population
+    direct = train(_cfg("seed=1005"), run_dir=tmp_path)
+    member = json.loads((run / "members" / "1" / "summary.json").read_text())
+    assert member["best_score"] == direct["best_score"]
+    assert member["frames"] == direct["frames"] and member["updates"] == direct["updates"]
+    a = _weights(run / "members" / "1" / "checkpoints" / "final.pt")
+    b = _weights(tmp_path / "checkpoints" / "final.pt")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_select_breaks_ties_by_lower_index_and_needs_a_score(tmp_path) -> None:
+    """Equal scores keep member 0; members without a score are skipped; none scored raises."""
+    for i, score in enumerate([0.5, 0.5, None]):
+        d = tmp_path / "members" / str(i)
+        (d / "checkpoints").mkdir(parents=True)
+        (d / "checkpoints" / "best.pt").write_bytes(bytes([i]))
+        (d / "summary.json").write_text(json.dumps({"best_score": score}))
+    assert select_member(tmp_path)["chosen"] == 0
+    assert (tmp_path / "checkpoints" / "best.pt").read_bytes() == bytes([0])
+    for i in (0, 1):
+        (tmp_path / "members" / str(i) / "summary.json").write_text("{}")
+    with pytest.raises(PopulationError, match="validation score"):
+        select_member(tmp_path)
+    with pytest.raises(PopulationError, match="no members"):
+        select_member(tmp_path / "empty")
+
+
+def test_select_from_the_shell(population, capsys) -> None:
+    """python -m deepsea_rl.population select <run> prints the record; a bad dir exits 2."""
+    run, _ = population
+    assert main(["select", str(run)]) == 0
+    assert json.loads(capsys.readouterr().out)["chosen"] in (0, 1)
+    assert main(["select", str(run / "nope")]) == 2
+    assert "no members" in capsys.readouterr().err
+    assert main(["frobnicate"]) == 2
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        (["train.population=0"], r"train\.population.*0"),
+        (["train.population=two"], r"train\.population.*'two'"),
+        (["train.population=true"], r"train\.population.*True"),
+        (["train.population=2", "train.population_jobs=0"], r"population_jobs.*0"),
+        (["train.population=2", "train.validate_every_frames=null"], r"validate_every_frames"),
+        (["train.population=2", "resume=/some/run"], r"cannot resume.*'/some/run'"),
+    ],
+)
+def test_bad_population_settings_name_the_value(overrides, match, tmp_path) -> None:
+    """Bad sizes, job counts, validation off and resume are refused by name, nothing started."""
+    cfg = _cfg(*overrides)
+    with pytest.raises(ValueError, match=match):
+        if population_size(cfg) > 1:
+            train_population(cfg, run_dir=tmp_path)
+        else:
+            train(cfg, run_dir=tmp_path)
+    assert not (tmp_path / "members").exists()
+
+
+def test_a_failing_member_is_named_with_its_log(tmp_path, monkeypatch) -> None:
+    """A failing member is named with its log's tail; the other one is stopped, not waited for."""
+    import deepsea_rl.population as pop
+
+    good = pop.member_config
+
+    def bad_second(plain, index):
+        cfg = good(plain, index)
+        if index == 1:
+            cfg["algo"]["batch_size"] = -3  # refused by the member's own config check
+        return cfg
+
+    monkeypatch.setattr(pop, "member_config", bad_second)
+    with pytest.raises(PopulationError, match=r"member 1 \(seed 1024\).*code 2(.|\n)*batch_size"):
+        train_population(_cfg("train.population=2"), run_dir=tmp_path)
+    assert not (tmp_path / "population.json").exists()
+    other = tmp_path / "members" / "0" / "summary.json"  # absent if stopped before its loop
+    assert not other.exists() or json.loads(other.read_text())["frames"] < 320  # stopped early
+
+
+def test_evaluate_takes_the_copied_best_and_the_chosen_members_curves(population) -> None:
+    """evaluate's run-dir guess for <run>/checkpoints/best.pt is the chosen member's dir."""
+    from deepsea_rl.evaluation.run import _guess_run_dir
+
+    run, summary = population
+    chosen = summary["population"]["chosen"]
+    assert _guess_run_dir(str(run / "checkpoints" / "best.pt")) == run / "members" / str(chosen)
