@@ -37,6 +37,7 @@ import argparse
 import contextlib
 import copy
 import cProfile
+import dataclasses
 import importlib.util
 import io
 import json
@@ -58,7 +59,7 @@ sys.path.insert(0, str(ROOT))
 
 from deepsea_rl.evaluation import EvalSettings, run_protocol  # noqa: E402
 from deepsea_rl.evaluation import protocols as _protocols  # noqa: E402
-from deepsea_rl.policies import load_policy  # noqa: E402
+from deepsea_rl.policies import load_policy, policy_info  # noqa: E402
 
 #: Old copies looked for in ``--baseline DIR`` (``rollout.py`` = an old ``episodes.py``).
 BASELINE_FILES = ("dynamics.py", "classical.py", "rollout.py", "episodes.py", "env.py")
@@ -341,6 +342,10 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
     settings = EvalSettings(trials=args.trials, seed=args.seed)
+    if args.checkpoint:  # the env observes as many obstacles as the actor was trained with
+        k = policy_info(load_policy(Path(args.checkpoint))).get("observed_obstacles")
+        if isinstance(k, int):
+            settings.env = dataclasses.replace(settings.env, observed_obstacles=k)
     old = load_baseline(args.baseline) if args.baseline else {}
     names = ("network", "classical") if args.policy == "both" else (args.policy,)
     with open("/proc/loadavg") as fh:

@@ -32,6 +32,7 @@ select <run dir>`` from the shell.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -134,7 +135,7 @@ def _start(member: _Member, cfg: Mapping[str, Any]) -> None:
 def _frames_done(member: _Member) -> int:
     """The member's latest logged env-frame count (CSV logger; 0 if none yet)."""
     best = 0
-    for f in member.run_dir.glob("logs/*/scalars/train/frames.csv"):
+    for f in member.run_dir.glob("logs/**/scalars/train/frames.csv"):
         try:
             last = f.read_text().strip().splitlines()[-1]
             best = max(best, int(float(last.split(",")[1])))
@@ -190,6 +191,7 @@ def _run_members(
             desc=f"population of {len(members)}, {jobs} at a time",
         )
     waiting = list(members)
+    shown = -math.inf  # when the bar was last redrawn
     try:
         while True:
             running = [m for m in members if m.process is not None and m.returncode is None]
@@ -206,7 +208,8 @@ def _run_members(
                         stop["failed"] = m.index  # no point in finishing the others: stop them
                         waiting.clear()
                         _interrupt_all()
-            if bar is not None:
+            if bar is not None and time.perf_counter() - shown >= 5.0:
+                shown = time.perf_counter()
                 bar.n = sum(_frames_done(m) for m in members)
                 bar.set_postfix_str(
                     f"finished {sum(m.returncode is not None for m in members)}/{len(members)}"
