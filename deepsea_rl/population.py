@@ -24,9 +24,9 @@ test results vary more between seeds than between most settings tried, and the v
 score ranks the seeds' actors well enough to avoid the worst ones, at the cost of the second
 core that a one-learner run leaves idle.
 
-:func:`select_member` redoes the choice from the members' ``summary.json`` (e.g. after resuming
-a member by hand: ``python train.py resume=<run>/members/<i>``), ``python -m deepsea_rl.population
-select <run dir>`` from the shell.
+``python train.py resume=<run dir> train.population=2 <same overrides>`` resumes every member in
+its own ``members/<i>/`` and chooses again. :func:`select_member` redoes the choice from the
+members' ``summary.json`` (``python -m deepsea_rl.population select <run dir>`` from the shell).
 """
 
 from __future__ import annotations
@@ -71,9 +71,14 @@ def member_seeds(seed: int, size: int) -> list[int]:
 
 
 def member_config(plain: Mapping[str, Any], index: int) -> dict[str, Any]:
-    """Member ``index``'s config: the population's with its seed, population 1, no bar."""
+    """Member ``index``'s config: the population's with its seed, population 1, no bar.
+
+    With ``resume=<population run dir>`` the member resumes from ``members/<index>``.
+    """
     cfg = json.loads(json.dumps(plain))
     cfg["seed"] = member_seeds(plain["seed"], index + 1)[index]
+    if plain.get("resume"):
+        cfg["resume"] = str(Path(str(plain["resume"])) / MEMBERS_DIR / str(index))
     cfg["train"]["population"] = 1
     cfg["train"]["population_jobs"] = None
     cfg["train"]["progress"] = False
@@ -94,12 +99,16 @@ class _Member:
 def _check(plain: Mapping[str, Any], size: int) -> int:
     """The number of members run at once; raises ValueError for settings a population refuses."""
     train = plain["train"]
-    if plain.get("resume"):
-        raise ValueError(
-            f"train.population={size} cannot resume a run (resume={plain['resume']!r}); resume "
-            f"each member with python train.py resume=<run>/{MEMBERS_DIR}/<i>, then python -m "
-            "deepsea_rl.population select <run>"
-        )
+    resume = plain.get("resume")
+    if resume:
+        members = Path(str(resume)) / MEMBERS_DIR
+        missing = [i for i in range(size) if not (members / str(i)).is_dir()]
+        if missing:
+            raise ValueError(
+                f"train.population={size} resumes a population run directory, but "
+                f"resume={resume!r} has no {MEMBERS_DIR}/{missing[0]}/ (a single run resumes "
+                "with train.population=1)"
+            )
     if not train.get("validate_every_frames"):
         raise ValueError(
             f"train.population={size} keeps the member with the best validation score, but "
@@ -121,7 +130,8 @@ def _start(member: _Member, cfg: Mapping[str, Any]) -> None:
     (member.run_dir / MEMBER_CONFIG).write_text(json.dumps(cfg, indent=2))
     env = dict(os.environ)
     env.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as train.py sets it
-    log = open(member.run_dir / "train.log", "w")  # noqa: SIM115 (closed with the process)
+    mode = "a" if cfg.get("resume") else "w"  # a resumed member's log goes on
+    log = open(member.run_dir / "train.log", mode)  # noqa: SIM115 (the child holds it)
     member.process = subprocess.Popen(
         [sys.executable, "-m", "deepsea_rl.population", "member", str(member.run_dir)],
         stdout=log,
@@ -220,11 +230,28 @@ def _run_members(
             ):
                 return stop["signal"], stop["failed"]
             time.sleep(1.0)
+    except BaseException:  # the parent is going down: no member may outlive it
+        _interrupt_all()
+        _reap(members, grace_s=30.0)
+        raise
     finally:
         if bar is not None:
             bar.close()
         for sig, handler in old.items():
             signal.signal(sig, handler)
+
+
+def _reap(members: list[_Member], grace_s: float) -> None:
+    """Wait up to ``grace_s`` for interrupted members to checkpoint and exit, then kill them."""
+    deadline = time.perf_counter() + grace_s
+    for m in members:
+        if m.process is None or m.returncode is not None:
+            continue
+        try:
+            m.returncode = m.process.wait(timeout=max(0.0, deadline - time.perf_counter()))
+        except subprocess.TimeoutExpired:
+            m.process.kill()
+            m.returncode = m.process.wait()
 
 
 def _member_summary(run_dir: Path) -> dict[str, Any] | None:
@@ -319,6 +346,8 @@ def train_population(cfg: Any, run_dir: str | Path | None = None) -> dict[str, A
     size = population_size(plain)
     jobs = _check(plain, size)
     out = _run_dir(run_dir)
+    if plain.get("resume"):  # the members go on in the population's own directories
+        out = Path(str(plain["resume"]))
     out.mkdir(parents=True, exist_ok=True)
     seeds = member_seeds(plain["seed"], size)
     members = [_Member(i, s, out / MEMBERS_DIR / str(i)) for i, s in enumerate(seeds)]

@@ -124,6 +124,22 @@ def test_select_from_the_shell(population, capsys) -> None:
     assert main(["frobnicate"]) == 2
 
 
+def test_resume_continues_every_member_and_chooses_again(tmp_path) -> None:
+    """resume=<population dir> continues each member in members/<i>/ and redoes the choice."""
+    run = tmp_path / "run"
+    short = ("seed=5", "train.population=2", "algo.lr_schedule=constant")
+    train_population(_cfg(*short, "train.frames=160"), run_dir=run)
+    summary = train_population(
+        _cfg(*short, f"resume={run}", "train.frames=320"), run_dir=tmp_path / "elsewhere"
+    )
+    for i in (0, 1):
+        member = json.loads((run / "members" / str(i) / "summary.json").read_text())
+        assert member["frames"] == 320 and member["resumed_from"]
+    record = json.loads((run / "population.json").read_text())
+    assert [m["frames"] for m in record["members"]] == [320, 320]
+    assert summary["run_dir"] == str(run) and not (tmp_path / "elsewhere" / "members").exists()
+
+
 @pytest.mark.parametrize(
     ("overrides", "match"),
     [
@@ -132,11 +148,12 @@ def test_select_from_the_shell(population, capsys) -> None:
         (["train.population=true"], r"train\.population.*True"),
         (["train.population=2", "train.population_jobs=0"], r"population_jobs.*0"),
         (["train.population=2", "train.validate_every_frames=null"], r"validate_every_frames"),
-        (["train.population=2", "resume=/some/run"], r"cannot resume.*'/some/run'"),
+        (["train.population=2", "resume=/some/run"], r"resume='/some/run' has no members/0"),
     ],
 )
 def test_bad_population_settings_name_the_value(overrides, match, tmp_path) -> None:
-    """Bad sizes, job counts, validation off and resume are refused by name, nothing started."""
+    """Bad sizes, job counts, validation off and a non-population resume are named, nothing
+    started."""
     cfg = _cfg(*overrides)
     with pytest.raises(ValueError, match=match):
         if population_size(cfg) > 1:
@@ -173,3 +190,29 @@ def test_evaluate_takes_the_copied_best_and_the_chosen_members_curves(population
     run, summary = population
     chosen = summary["population"]["chosen"]
     assert _guess_run_dir(str(run / "checkpoints" / "best.pt")) == run / "members" / str(chosen)
+
+
+def test_members_do_not_outlive_a_failing_parent(tmp_path, monkeypatch) -> None:
+    """An exception in the parent (here from its polling sleep) stops and reaps every member."""
+    import deepsea_rl.population as pop
+
+    started = []
+    real_start = pop._start
+
+    def start(member, cfg):
+        real_start(member, cfg)
+        started.append(member.process)
+
+    real_sleep, calls = pop.time.sleep, []
+
+    def boom(seconds):  # the parent's first poll fails; later sleeps (Popen.wait's) are real
+        calls.append(seconds)
+        if len(calls) == 1:
+            raise RuntimeError("boom")
+        real_sleep(seconds)
+
+    monkeypatch.setattr(pop, "_start", start)
+    monkeypatch.setattr(pop.time, "sleep", boom)
+    with pytest.raises(RuntimeError, match="boom"):
+        train_population(_cfg("train.population=2"), run_dir=tmp_path)
+    assert len(started) == 2 and all(p.poll() is not None for p in started)
