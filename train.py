@@ -40,7 +40,7 @@ import hydra  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
 from deepsea_rl.checkpoint import CheckpointError  # noqa: E402
-from deepsea_rl.population import PopulationError, population_size, train_population  # noqa: E402
+from deepsea_rl.population import PopulationError  # noqa: E402
 from deepsea_rl.training import train  # noqa: E402
 
 
@@ -48,7 +48,7 @@ from deepsea_rl.training import train  # noqa: E402
 def main(cfg: DictConfig) -> dict | float:
     """Hydra entry point: one training run (or a population of them) in Hydra's output dir."""
     try:
-        summary = train_population(cfg) if population_size(cfg) > 1 else train(cfg)
+        summary = train(cfg)  # train.population > 1: several runs, the best validated one kept
     except (CheckpointError, PopulationError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -57,14 +57,6 @@ class PopulationError(RuntimeError):
     """A population run cannot go on (a member failed, nothing validated, a bad directory)."""
 
 
-def population_size(cfg: Mapping[str, Any]) -> int:
-    """``train.population`` of a composed config (1 when absent; bad values raise by name)."""
-    value = (cfg.get("train") or {}).get("population", 1)
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"train.population must be an integer >= 1, got {value!r}")
-    return value
-
-
 def member_seeds(seed: int, size: int) -> list[int]:
     """The training seeds of a population of ``size`` for ``seed``: ``seed + 1000 i``."""
     return [int(seed) + SEED_STRIDE * i for i in range(size)]
@@ -96,9 +88,11 @@ class _Member:
     seconds: float | None = None
 
 
-def _check(plain: Mapping[str, Any], size: int) -> int:
-    """The number of members run at once; raises ValueError for settings a population refuses."""
-    train = plain["train"]
+def _check(plain: Mapping[str, Any], size: int, jobs: int | None) -> int:
+    """The number of members run at once; raises ValueError for settings a population refuses.
+
+    ``size`` and ``jobs`` are the validated ``train.population`` / ``train.population_jobs``.
+    """
     resume = plain.get("resume")
     if resume:
         members = Path(str(resume)) / MEMBERS_DIR
@@ -109,20 +103,15 @@ def _check(plain: Mapping[str, Any], size: int) -> int:
                 f"resume={resume!r} has no {MEMBERS_DIR}/{missing[0]}/ (a single run resumes "
                 "with train.population=1)"
             )
-    if not train.get("validate_every_frames"):
+    every = plain["train"].get("validate_every_frames")
+    if not every:
         raise ValueError(
             f"train.population={size} keeps the member with the best validation score, but "
-            f"train.validate_every_frames is {train.get('validate_every_frames')!r} (off); "
-            "set it (default 100000)"
+            f"train.validate_every_frames is {every!r} (off); set it (default 100000)"
         )
     if isinstance(plain.get("seed"), bool) or not isinstance(plain.get("seed"), int):
         raise ValueError(f"seed must be an integer, got {plain.get('seed')!r}")
-    jobs = train.get("population_jobs")
-    if jobs is None:
-        return max(1, min(size, os.cpu_count() or 1))
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-        raise ValueError(f"train.population_jobs must be null or an integer >= 1, got {jobs!r}")
-    return min(jobs, size)
+    return min(size, jobs if jobs is not None else max(1, os.cpu_count() or 1))
 
 
 def _start(member: _Member, cfg: Mapping[str, Any]) -> None:
@@ -342,9 +331,9 @@ def train_population(cfg: Any, run_dir: str | Path | None = None) -> dict[str, A
     from deepsea_rl.training import _plain_cfg, _run_dir, validate_config
 
     plain = _plain_cfg(cfg)
-    validate_config(plain)  # bad values raise before anything starts
-    size = population_size(plain)
-    jobs = _check(plain, size)
+    _, train_cfg = validate_config(plain)  # bad values raise before anything starts
+    size = train_cfg.population
+    jobs = _check(plain, size, train_cfg.population_jobs)
     out = _run_dir(run_dir)
     if plain.get("resume"):  # the members go on in the population's own directories
         out = Path(str(plain["resume"]))

@@ -1084,13 +1084,19 @@ def _exp_name(cfg: Mapping[str, Any]) -> str:
 def train(cfg: Any, run_dir: str | Path | None = None) -> dict[str, Any]:
     """Run one training job from a composed config (``conf/config.yaml``); returns a summary.
 
-    ``run_dir`` defaults to Hydra's output dir (or the cwd outside Hydra). Sets
+    ``run_dir`` defaults to Hydra's output dir (or the cwd outside Hydra). With
+    ``train.population`` > 1 it trains that many runs side by side instead
+    (:func:`deepsea_rl.population.train_population`). Sets
     ``torch.set_num_threads(algo.num_threads)`` and ``torch.set_float32_matmul_precision(
     algo.matmul_precision)`` for the run and restores both afterwards. Raises ``ValueError`` for
     a bad setting and :class:`~deepsea_rl.checkpoint.CheckpointError` for a bad ``resume=``.
     """
     plain = _plain_cfg(cfg)
     algo, train_cfg = validate_config(plain)
+    if train_cfg.population > 1:  # several independent runs, the best validated one kept
+        from deepsea_rl.population import train_population
+
+        return train_population(plain, run_dir)
     out = _run_dir(run_dir)
     out.mkdir(parents=True, exist_ok=True)
     old_threads = torch.get_num_threads()

@@ -16,7 +16,6 @@ from deepsea_rl.population import (
     main,
     member_config,
     member_seeds,
-    population_size,
     select_member,
     train_population,
 )
@@ -154,12 +153,8 @@ def test_resume_continues_every_member_and_chooses_again(tmp_path) -> None:
 def test_bad_population_settings_name_the_value(overrides, match, tmp_path) -> None:
     """Bad sizes, job counts, validation off and a non-population resume are named, nothing
     started."""
-    cfg = _cfg(*overrides)
     with pytest.raises(ValueError, match=match):
-        if population_size(cfg) > 1:
-            train_population(cfg, run_dir=tmp_path)
-        else:
-            train(cfg, run_dir=tmp_path)
+        train(_cfg(*overrides), run_dir=tmp_path)  # train() hands populations on
     assert not (tmp_path / "members").exists()
 
 

@@ -38,7 +38,7 @@ def _keep(a: dict, b: dict) -> dict:
 
 
 def pairs(specs: list[str]) -> None:
-    print("| population | member 0: score, targets | member 1: score, targets | kept | kept's targets |")
+    print("| population | member 0: score, targets | member 1: score, targets | kept | targets |")
     print("|---|---|---|---|---|")
     kept, singles = [], []
     for spec in specs:
