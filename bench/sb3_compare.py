@@ -80,7 +80,12 @@ BASE_OVERRIDES = (
     "algo.tau=0.0005",
 )
 #: Extra train.py overrides of ours' side: a wall-time budget, no bar, no export/validation.
-OURS_FIXED = ("train.frames=null", "train.progress=false", "train.export=false")
+OURS_FIXED = (
+    "train.frames=null",
+    "train.progress=false",
+    "train.export=false",
+    "train.population=1",  # one learner on one core, like the SB3 side
+)
 OUTCOMES = ("goal", "collision", "timeout")
 GOAL_RATIO = 5.0  # the issue's goal: ours >= 5x SB3's frames/s
 

@@ -41,6 +41,7 @@ COMMON = [
     "algo.buffer_size=100000",  # a ~15 MB checkpoint: writes last long enough to be hit
     "algo.num_threads=1",
     "env.max_steps=40",
+    "train.population=1",  # the killed process is the run itself
     f"train.log_every_frames={FPB}",  # every batch: the log shows how far the killed run got
     f"train.checkpoint_every_frames={INTERVAL}",
     "train.checkpoint_every_minutes=null",

@@ -41,6 +41,7 @@ OVERRIDES = [
     "algo.mirror_augment=0.0",
     "algo.track_swap_augment=0.0",
     "train.deploy_actor=online",
+    "train.population=1",
     "algo.actor_lr=1e-3",
     "algo.critic_lr=1e-3",
     "algo.tau=0.005",

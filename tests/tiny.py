@@ -16,6 +16,7 @@ TINY_AGENT = [
     "algo.buffer_size=1000",
     "algo.num_threads=1",
     "env.max_steps=40",  # episodes end within 40 steps: several per env
+    "train.population=1",  # one run in-process, whatever the project default (population tests)
 ]
 
 
