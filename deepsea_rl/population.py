@@ -57,9 +57,14 @@ class PopulationError(RuntimeError):
     """A population run cannot go on (a member failed, nothing validated, a bad directory)."""
 
 
+def member_seed(seed: int, index: int) -> int:
+    """Member ``index``'s training seed in the population of ``seed``: ``seed + 1000 index``."""
+    return int(seed) + SEED_STRIDE * index
+
+
 def member_seeds(seed: int, size: int) -> list[int]:
-    """The training seeds of a population of ``size`` for ``seed``: ``seed + 1000 i``."""
-    return [int(seed) + SEED_STRIDE * i for i in range(size)]
+    """The training seeds of a population of ``size`` for ``seed``."""
+    return [member_seed(seed, i) for i in range(size)]
 
 
 def member_config(plain: Mapping[str, Any], index: int) -> dict[str, Any]:
@@ -68,7 +73,7 @@ def member_config(plain: Mapping[str, Any], index: int) -> dict[str, Any]:
     With ``resume=<population run dir>`` the member resumes from ``members/<index>``.
     """
     cfg = json.loads(json.dumps(plain))
-    cfg["seed"] = member_seeds(plain["seed"], index + 1)[index]
+    cfg["seed"] = member_seed(plain["seed"], index)
     if plain.get("resume"):
         cfg["resume"] = str(Path(str(plain["resume"])) / MEMBERS_DIR / str(index))
     cfg["train"]["population"] = 1
@@ -84,8 +89,6 @@ class _Member:
     run_dir: Path
     process: subprocess.Popen | None = None
     returncode: int | None = None
-    started: float | None = None
-    seconds: float | None = None
 
 
 def _check(plain: Mapping[str, Any], size: int, jobs: int | None) -> int:
@@ -119,6 +122,10 @@ def _start(member: _Member, cfg: Mapping[str, Any]) -> None:
     (member.run_dir / MEMBER_CONFIG).write_text(json.dumps(cfg, indent=2))
     env = dict(os.environ)
     env.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as train.py sets it
+    # the child imports this package from where the parent did (also without pip install)
+    env["PYTHONPATH"] = os.pathsep.join(
+        p for p in (str(Path(__file__).resolve().parents[1]), env.get("PYTHONPATH")) if p
+    )
     mode = "a" if cfg.get("resume") else "w"  # a resumed member's log goes on
     log = open(member.run_dir / "train.log", mode)  # noqa: SIM115 (the child holds it)
     member.process = subprocess.Popen(
@@ -128,7 +135,6 @@ def _start(member: _Member, cfg: Mapping[str, Any]) -> None:
         env=env,
     )
     log.close()  # the child holds its own descriptor
-    member.started = time.perf_counter()
 
 
 def _frames_done(member: _Member) -> int:
@@ -202,7 +208,6 @@ def _run_members(
                 rc = m.process.poll()  # type: ignore[union-attr]
                 if rc is not None:
                     m.returncode = rc
-                    m.seconds = time.perf_counter() - (m.started or 0.0)
                     if rc != 0 and stop["signal"] is None and stop["failed"] is None:
                         stop["failed"] = m.index  # no point in finishing the others: stop them
                         waiting.clear()
