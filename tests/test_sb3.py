@@ -241,6 +241,7 @@ def test_ours_command_sets_the_wall_time_budget(tmp_path):
         "train.frames=null",
         "train.progress=false",
         "train.export=false",
+        "train.population=1",
         "train.validate_every_frames=null",
         "algo.critic_layer_norm=false",
         f"hydra.run.dir={tmp_path / 'ours'}",
