@@ -133,6 +133,9 @@ def _start(member: _Member, cfg: Mapping[str, Any]) -> None:
         stdout=log,
         stderr=subprocess.STDOUT,
         env=env,
+        # its own session: a Ctrl-C in the terminal reaches the parent only, which passes one
+        # SIGINT on (a second one would make the member give up without its checkpoint)
+        start_new_session=True,
     )
     log.close()  # the child holds its own descriptor
 

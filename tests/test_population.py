@@ -211,3 +211,37 @@ def test_members_do_not_outlive_a_failing_parent(tmp_path, monkeypatch) -> None:
     with pytest.raises(RuntimeError, match="boom"):
         train_population(_cfg("train.population=2"), run_dir=tmp_path)
     assert len(started) == 2 and all(p.poll() is not None for p in started)
+
+
+def test_ctrl_c_stops_every_member_at_a_checkpoint(tmp_path) -> None:
+    """SIGINT to the whole foreground group (a terminal's Ctrl-C) stops each member once, at
+    its last.pt (not given up by a second signal); the parent exits 130."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from test_training import TINY
+    from tiny import subprocess_env
+
+    run = tmp_path / "run"
+    cmd = [sys.executable, str(ROOT / "train.py"), *TINY, "train.population=2",
+           "train.frames=100000000", "algo.lr_schedule=constant", "train.validate_every_frames=160",
+           f"train.validation={VAL}", "train.export=false", f"hydra.run.dir={run}"]  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, env=subprocess_env(), start_new_session=True, stdout=subprocess.PIPE, text=True
+    )
+    scalars = [run / "members" / str(i) / "logs" for i in (0, 1)]
+    deadline = time.monotonic() + 240
+    while not all(p.is_dir() for p in scalars) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    time.sleep(3.0)  # both members inside their training loops
+    os.killpg(proc.pid, signal.SIGINT)
+    out, _ = proc.communicate(timeout=240)
+    assert proc.returncode == 130, out
+    assert "interrupted by SIGINT" in out
+    for i in (0, 1):
+        member = json.loads((run / "members" / str(i) / "summary.json").read_text())
+        assert member["interrupted"] and member["stop_reason"] == "SIGINT"
+        assert (run / "members" / str(i) / "checkpoints" / "last.pt").is_file()
