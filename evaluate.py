@@ -20,6 +20,8 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
+from deepsea_rl.allocator import reuse_freed_memory
+
 EXIT_BAD_INPUT = 2
 
 
@@ -88,4 +90,5 @@ def main(cfg: DictConfig) -> None:
 
 if __name__ == "__main__":
     sys.argv = _listify_protocol_arg(sys.argv)
+    reuse_freed_memory()  # glibc keeps freed tensors' memory: fewer page faults, same numbers
     main()

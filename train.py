@@ -39,6 +39,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import hydra  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
+from deepsea_rl.allocator import reuse_freed_memory  # noqa: E402
 from deepsea_rl.checkpoint import CheckpointError  # noqa: E402
 from deepsea_rl.population import PopulationError  # noqa: E402
 from deepsea_rl.training import train  # noqa: E402
@@ -62,4 +63,5 @@ def main(cfg: DictConfig) -> dict | float:
 
 
 if __name__ == "__main__":
+    reuse_freed_memory()  # glibc keeps freed tensors' memory: fewer page faults, same numbers
     main()

@@ -57,6 +57,7 @@ from torch import nn
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from deepsea_rl.allocator import reuse_freed_memory  # noqa: E402
 from deepsea_rl.evaluation import EvalSettings, run_protocol  # noqa: E402
 from deepsea_rl.evaluation import protocols as _protocols  # noqa: E402
 from deepsea_rl.policies import load_policy, policy_info  # noqa: E402
@@ -333,6 +334,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--profile", action="store_true", help="cProfile one run per policy first")
     p.add_argument("--top", type=int, default=30, help="profile entries printed")
+    p.add_argument(
+        "--default-malloc",
+        action="store_true",
+        help="leave glibc's malloc as it comes (evaluate.py calls reuse_freed_memory)",
+    )
     p.add_argument("--json", type=Path, default=None, help="write the rows here")
     return p.parse_args(argv)
 
@@ -340,6 +346,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> None:
     """Run the benchmark."""
     args = parse_args(argv)
+    malloc = "default" if args.default_malloc or not reuse_freed_memory() else "reuse"
+    print(f"malloc: {malloc} (bench/malloc_reuse.py compares the two)")
     torch.set_num_threads(args.threads)
     settings = EvalSettings(trials=args.trials, seed=args.seed)
     if args.checkpoint:  # the env observes as many obstacles as the actor was trained with
@@ -356,6 +364,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"load average at start {' '.join(load_start)}, at end {' '.join(load_end)}")
     if args.json:
         meta = {"args": {k: str(v) for k, v in vars(args).items()}, "torch": torch.__version__}
+        meta["malloc"] = malloc
         meta["loadavg"] = {"start": load_start, "end": load_end}
         args.json.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
 

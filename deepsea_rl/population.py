@@ -388,9 +388,11 @@ def train_population(cfg: Any, run_dir: str | Path | None = None) -> dict[str, A
 
 def _member_main(run_dir: str) -> int:
     """Child process: one member's training run from its ``member_config.json``."""
+    from deepsea_rl.allocator import reuse_freed_memory
     from deepsea_rl.checkpoint import CheckpointError
     from deepsea_rl.training import train
 
+    reuse_freed_memory()  # as train.py does
     cfg = json.loads((Path(run_dir) / MEMBER_CONFIG).read_text())
     try:
         summary = train(cfg, run_dir=run_dir)
