@@ -191,8 +191,9 @@ def velocity_derivatives(
     :func:`control_step`).
     """
     hb = c.half_gauge
-    v_left = speed - yaw_rate * hb
-    v_right = speed + yaw_rate * hb
+    turn = yaw_rate * hb  # each shared term below is computed once (the same IEEE operations)
+    v_left = speed - turn
+    v_right = speed + turn
     ground = torch.stack((v_left, v_left, v_right, v_right), dim=track_dim)
     belt = wheel_speed * c.wheel_radius
     slip, dslip = slip_and_derivative(belt, ground, c.speed_eps)
@@ -205,19 +206,21 @@ def velocity_derivatives(
 
     th_v = torch.tanh(speed / c.speed_eps)
     th_w = torch.tanh(yaw_rate / c.yaw_rate_eps)
-    resist_v = (c.rolling + resistance) * th_v + c.drag * speed * speed.abs()
-    dresist_v = (c.rolling + resistance) * (
-        1.0 - th_v * th_v
-    ) / c.speed_eps + 2.0 * c.drag * speed.abs()
+    rolling = c.rolling + resistance
+    abs_speed = speed.abs()
+    resist_v = rolling * th_v + c.drag * speed * abs_speed
+    dresist_v = rolling * (1.0 - th_v * th_v) / c.speed_eps + 2.0 * c.drag * abs_speed
     resist_w = c.yaw_resistance * th_w
     dresist_w = c.yaw_resistance * (1.0 - th_w * th_w) / c.yaw_rate_eps
 
+    s_sum = s_left + s_right
+    s_diff = hb * (s_right - s_left)
     dv = (f_left + f_right - resist_v) / c.mass
     dw = (hb * (f_right - f_left) - resist_w) / c.yaw_inertia
-    j11 = (s_left + s_right - dresist_v) / c.mass
-    j12 = hb * (s_right - s_left) / c.mass
-    j21 = hb * (s_right - s_left) / c.yaw_inertia
-    j22 = (hb * hb * (s_left + s_right) - dresist_w) / c.yaw_inertia
+    j11 = (s_sum - dresist_v) / c.mass
+    j12 = s_diff / c.mass
+    j21 = s_diff / c.yaw_inertia
+    j22 = (hb * hb * s_sum - dresist_w) / c.yaw_inertia
     return dv, dw, (j11, j12, j21, j22), slip
 
 
@@ -271,8 +274,9 @@ def substep(
     if not with_slip:
         return RobotState(x, y, psi, v, w, wheel, state.slip)
     # Slip reported at the end of the substep, consistent with the new velocities.
-    hb = c.half_gauge
-    ground = torch.stack((v - w * hb, v - w * hb, v + w * hb, v + w * hb), dim=track_dim)
+    turn = w * c.half_gauge
+    v_left, v_right = v - turn, v + turn
+    ground = torch.stack((v_left, v_left, v_right, v_right), dim=track_dim)
     slip, _ = slip_and_derivative(wheel * c.wheel_radius, ground, c.speed_eps)
     return RobotState(x, y, psi, v, w, wheel, slip)
 

@@ -250,6 +250,51 @@ def test_control_step_skipping_intermediate_slips_changes_no_bit():
             assert torch.equal(a, b)
 
 
+def _derivatives_written_out(v, w, wheel, res, c):
+    """SPEC §1.3's (dv/dt, dω/dt) and Jacobian, every term written out where it is used."""
+    from deepsea_rl.dynamics import slip_and_derivative
+
+    hb = c.half_gauge
+    ground = torch.stack((v - w * hb, v - w * hb, v + w * hb, v + w * hb), dim=-1)
+    slip, dslip = slip_and_derivative(wheel * c.wheel_radius, ground, c.speed_eps)
+    force, dforce = traction_and_derivative(slip, c)
+    ds = dforce * dslip
+    s_l, s_r = ds[:, 0] + ds[:, 1], ds[:, 2] + ds[:, 3]
+    f_l, f_r = force[:, 0] + force[:, 1], force[:, 2] + force[:, 3]
+    th_v, th_w = torch.tanh(v / c.speed_eps), torch.tanh(w / c.yaw_rate_eps)
+    resist_v = (c.rolling + res) * th_v + c.drag * v * v.abs()
+    dresist_v = (c.rolling + res) * (1.0 - th_v * th_v) / c.speed_eps + 2.0 * c.drag * v.abs()
+    dresist_w = c.yaw_resistance * (1.0 - th_w * th_w) / c.yaw_rate_eps
+    dv = (f_l + f_r - resist_v) / c.mass
+    dw = (hb * (f_r - f_l) - c.yaw_resistance * th_w) / c.yaw_inertia
+    j = (
+        (s_l + s_r - dresist_v) / c.mass,
+        hb * (s_r - s_l) / c.mass,
+        hb * (s_r - s_l) / c.yaw_inertia,
+        (hb * hb * (s_l + s_r) - dresist_w) / c.yaw_inertia,
+    )
+    return dv, dw, j, slip
+
+
+def test_velocity_derivatives_share_terms_without_changing_a_bit():
+    """The shared terms (ω·hb, rolling + R_rand, |v|, s_L ± s_R computed once) round exactly as
+    the formulas written out twice: same dv, dω, Jacobian and slips, bit for bit."""
+    c = PhysicsConstants.from_params()
+    g = torch.Generator().manual_seed(5)
+    n = 4096
+    v = torch.randn(n, generator=g) * 0.6
+    w = torch.randn(n, generator=g) * 0.1
+    wheel = torch.rand(n, 4, generator=g) * W_MAX
+    wheel[:64] = 0.0  # at rest / tiny slips: the series branch of the traction
+    v[:32] = 0.0
+    res = torch.rand(n, generator=g) * 200.0
+    dv, dw, j, slip = velocity_derivatives(v, w, wheel, res, c)
+    rv, rw, rj, rslip = _derivatives_written_out(v, w, wheel, res, c)
+    assert torch.equal(dv, rv) and torch.equal(dw, rw) and torch.equal(slip, rslip)
+    for a, b in zip(j, rj, strict=True):
+        assert torch.equal(a, b)
+
+
 def _mirror_state(s):
     """The robot mirrored about the x axis: y, heading and yaw rate negated, sides swapped."""
     swap = [2, 3, 0, 1]
