@@ -5,10 +5,11 @@ evaluation batch of 4000 envs: 64 KiB per ``[n, 4]`` physics tensor, 1.3 MiB per
 activation). glibc's ``malloc`` serves blocks above its mmap threshold with ``mmap`` and hands
 them back with ``munmap``, and returns the free top of its heap to the OS above its trim
 threshold, so many of those tensors fault their pages in afresh, zero-filled by the kernel. For
-8 x 500 multidir that is ~0.5 M page faults. :func:`reuse_freed_memory` raises both thresholds
-(``mallopt``), so freed blocks stay in the process for the next step: ~0.1 M faults and ~8 %
-less wall time for the protocol (bench/README.md, "Freed memory kept for reuse"). The arithmetic
-is untouched, so every result is bit-identical; peak memory grows by a few percent.
+8 x 500 multidir that is ~0.46 M page faults. :func:`reuse_freed_memory` raises both thresholds
+(``mallopt``), so freed blocks stay in the process for the next step: ~0.12 M faults, 1.11x for
+the protocol alone in a fresh process and ~1.04x for a whole ``evaluate.py protocol=multidir``
+(bench/README.md, "Freed memory kept for reuse"). The arithmetic is untouched, so every result
+is bit-identical; peak memory grows by ~4 %.
 
 ``train.py``, ``evaluate.py`` and the population members call it at start. It is a no-op off
 glibc, and ``DEEPSEA_RL_MALLOC_TUNING=0`` in the environment leaves the allocator as it is.

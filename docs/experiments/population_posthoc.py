@@ -11,9 +11,9 @@ the population of training seed ``s`` is the pair (run ``s``, run ``s + 1000``) 
 one with the higher ``best_score`` (ties: member 0), as ``deepsea_rl.population`` does.
 
 ``--pairs`` prints one row per training seed: both members' scores and targets met (of the
-nine of issue 8, ``seeds_table.py``) and the kept one's. ``--pool`` takes every 2-subset of
-the given runs as if it were a population (not independent: each run is in several subsets)
-and reports the mean targets met of the kept member against a single run.
+nine of issue 8, ``seeds_table.py``) and the kept one's. ``--pool`` takes every ``--size``-subset
+(default 2) of the given runs as if it were a population (not independent: each run is in
+several subsets) and reports the mean targets met of the kept member against a single run.
 """
 
 from __future__ import annotations
@@ -59,28 +59,33 @@ def pairs(specs: list[str]) -> None:
     )
 
 
-def pool(dirs: list[str]) -> None:
+def pool(dirs: list[str], size: int = 2) -> None:
     runs = [_run(d) for d in dirs]
-    subsets = list(itertools.combinations(runs, 2))
-    kept = [_keep(a, b)["met"] for a, b in subsets]
+    if not 2 <= size <= len(runs):
+        raise SystemExit(f"--size must be between 2 and the {len(runs)} runs, got {size}")
+    subsets = list(itertools.combinations(runs, size))
+    # the kept member: highest score, ties to the earlier run (the lower member index)
+    kept = [max(sub, key=lambda r: r["score"])["met"] for sub in subsets]
     single = [r["met"] for r in runs]
     print(
-        f"{len(runs)} runs, {len(subsets)} pairs: kept member mean {sum(kept) / len(kept):.2f} "
-        f"targets (all nine in {sum(m == 9 for m in kept)} of {len(kept)} pairs); a single run "
+        f"{len(runs)} runs, {len(subsets)} populations of {size}: kept member mean "
+        f"{sum(kept) / len(kept):.2f} targets (all nine in {sum(m == 9 for m in kept)} of "
+        f"{len(kept)}; fewer than 7 in {sum(m < 7 for m in kept)}); a single run "
         f"{sum(single) / len(single):.2f} (all nine on {sum(m == 9 for m in single)} of "
-        f"{len(single)})"
+        f"{len(single)}; fewer than 7 on {sum(m < 7 for m in single)})"
     )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pairs", nargs="+", default=[], help="member0_dir:member1_dir per seed")
-    ap.add_argument("--pool", nargs="+", default=[], help="runs to pair in every way")
+    ap.add_argument("--pool", nargs="+", default=[], help="runs to combine in every way")
+    ap.add_argument("--size", type=int, default=2, help="members per population for --pool")
     args = ap.parse_args()
     if args.pairs:
         pairs(args.pairs)
     if args.pool:
-        pool(args.pool)
+        pool(args.pool, args.size)
     if not (args.pairs or args.pool):
         ap.error("give --pairs and/or --pool")
 
