@@ -36,7 +36,7 @@ MODES = ("default", "reuse")
 def _digest(result) -> str:  # noqa: ANN001 - a ProtocolResult
     """sha256 over the per-trial columns and the trials' own per-step records."""
     import numpy as np
-    import torch
+    from eval_speed import _bits  # the byte view eval_speed's bit-identity check compares
 
     h = hashlib.sha256()
     for key in sorted(result.trials):
@@ -45,9 +45,8 @@ def _digest(result) -> str:  # noqa: ANN001 - a ProtocolResult
         h.update(col.tobytes() if col.dtype.kind in "biufc" else repr(col.tolist()).encode())
     valid = result.steps.get("valid")
     for key in sorted(result.steps.keys(include_nested=True, leaves_only=True), key=str):
-        x = result.steps.get(key)[valid].contiguous()
         h.update(str(key).encode())
-        h.update((x.view(torch.uint8) if x.dtype != torch.bool else x).numpy().tobytes())
+        h.update(_bits(result.steps.get(key)[valid]).numpy().tobytes())
     return h.hexdigest()
 
 

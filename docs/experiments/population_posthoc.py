@@ -33,8 +33,9 @@ def _run(path: str) -> dict:
     return {"dir": d.name, "score": float(summary["best_score"]), "met": targets_met(metrics)}
 
 
-def _keep(a: dict, b: dict) -> dict:
-    return a if a["score"] >= b["score"] else b
+def _keep(*runs: dict) -> dict:
+    """The kept member: the highest score, ties to the earlier run (the lower member index)."""
+    return max(runs, key=lambda r: r["score"])
 
 
 def pairs(specs: list[str]) -> None:
@@ -64,8 +65,7 @@ def pool(dirs: list[str], size: int = 2) -> None:
     if not 2 <= size <= len(runs):
         raise SystemExit(f"--size must be between 2 and the {len(runs)} runs, got {size}")
     subsets = list(itertools.combinations(runs, size))
-    # the kept member: highest score, ties to the earlier run (the lower member index)
-    kept = [max(sub, key=lambda r: r["score"])["met"] for sub in subsets]
+    kept = [_keep(*sub)["met"] for sub in subsets]
     single = [r["met"] for r in runs]
     print(
         f"{len(runs)} runs, {len(subsets)} populations of {size}: kept member mean "
