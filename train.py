@@ -1,11 +1,11 @@
 """Train TD3 + Dynamic Multi-Step Update on the deep-sea mining env (Hydra app).
 
     python train.py env=dte algo.nstep=5                     # one run -> outputs/<date>/<time>/
+                                     # (train.population=auto: 2 learners, one per core, the
+                                     # better validated one kept; train.population=1: one)
     python train.py -m env=roe,ope,dte algo.nstep=1,2,3,4,5,6 seed=1,2,3   # sequential sweep
     python train.py -m hydra/launcher=joblib hydra.launcher.n_jobs=2 algo.nstep=1,5
     python train.py resume=outputs/2025-01-01/12-00-00       # continue a run (same overrides)
-    python train.py env=dte algo.nstep=5 train.population=2  # 2 learners, one per core; the
-                                                             # better validated one is kept
     python train.py -m +study=evaluate algo.nstep=1,5 seed=1,2,3   # study: README "Studies"
 
 Config: conf/config.yaml (groups env, robot, soil, noise, reward, algo, logger). See

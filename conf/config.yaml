@@ -58,8 +58,12 @@ train:
   validation_snapshots: false
   # >1: train this many independent runs side by side (member i: seed + 1000 i, a process each
   # under members/<i>/) and keep the one whose best.pt has the highest validation score: its
-  # best.pt / final.pt / export are copied into this run dir (deepsea_rl/population.py)
-  population: 1
+  # best.pt / final.pt / export are copied into this run dir (deepsea_rl/population.py).
+  # auto: 2 for a single `python train.py` run on >= 2 CPU cores (one learner per core, the same
+  # wall time; 8 seeds: targets met 8.25 vs 7.75 per seed, never fewer, docs/experiments.md), 1 for
+  # each job of a -m sweep and for train() called from Python; resume=<dir>: its member count.
+  # 1: one learner, the plain run of `seed`
+  population: auto
   population_jobs: null  # members at once (null: one per CPU core, at most population)
   # validation: the deterministic actor on a fixed set (seeds no test protocol uses), one batch
   validate_every_frames: 100000  # run it every this many env frames (null or 0 = off)

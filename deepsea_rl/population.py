@@ -53,6 +53,11 @@ MEMBER_CONFIG = "member_config.json"
 RECORD = "population.json"
 
 
+#: ``train.population=auto``: this many learners for a single run on a machine with the cores.
+AUTO = "auto"
+AUTO_SIZE = 2
+
+
 class PopulationError(RuntimeError):
     """A population run cannot go on (a member failed, nothing validated, a bad directory)."""
 
@@ -65,6 +70,62 @@ def member_seed(seed: int, index: int) -> int:
 def member_seeds(seed: int, size: int) -> list[int]:
     """The training seeds of a population of ``size`` for ``seed``."""
     return [member_seed(seed, i) for i in range(size)]
+
+
+def resume_members(resume: str | Path | None) -> int:
+    """How many ``members/<i>/`` run directories ``resume`` holds (0: not a population's).
+
+    Counts ``members/0``, ``members/1``, … up to the first missing index.
+    """
+    if not resume:
+        return 0
+    members = Path(str(resume)) / MEMBERS_DIR
+    count = 0
+    while (members / str(count)).is_dir():
+        count += 1
+    return count
+
+
+def resolve_size(plain: Mapping[str, Any], *, single_run: bool) -> tuple[int, str]:
+    """``train.population`` as a number of learners, and why (one line for the log).
+
+    An integer is returned as it is. ``auto`` (the default) gives, in this order:
+
+    - with ``resume=<dir>``: the member count of a population's run directory, else 1 (a plain
+      run resumes as one);
+    - 1 when this is not a single run: a job of a multirun sweep (``-m``: one learner per job,
+      so a sweep compares the runs of its seeds and a parallel launcher keeps one process per
+      job) or :func:`deepsea_rl.training.train` called from Python, not from ``train.py``;
+    - 1 with validation off (nothing to choose by), with ``algo.device`` not ``cpu``, or with
+      fewer CPU cores than :data:`AUTO_SIZE` × ``algo.num_threads`` (``0``/``null``: all cores);
+    - else :data:`AUTO_SIZE` (2): two learners, one core each, the better validated one kept.
+    """
+    size = plain["train"].get("population", AUTO)
+    if size != AUTO:
+        return size, f"train.population={size}"
+    resume = plain.get("resume")
+    if resume:
+        count = resume_members(resume)
+        if count:
+            return count, f"train.population=auto: {count}, the members of resume={resume}"
+        return 1, "train.population=auto: 1, resume= is a single run's"
+    if not single_run:
+        return 1, "train.population=auto: 1 (a sweep job, or train() called from Python)"
+    algo = plain.get("algo") or {}
+    if not plain["train"].get("validate_every_frames"):
+        return 1, "train.population=auto: 1 (validation off: nothing to choose by)"
+    if str(algo.get("device", "cpu")) != "cpu":
+        return 1, f"train.population=auto: 1 (algo.device={algo.get('device')})"
+    threads = algo.get("num_threads") or 0
+    cores = os.cpu_count() or 1
+    if not threads or cores < AUTO_SIZE * threads:
+        return 1, (
+            f"train.population=auto: 1 ({cores} CPU cores, algo.num_threads={threads or 'all'})"
+        )
+    return AUTO_SIZE, (
+        f"train.population=auto: {AUTO_SIZE} learners on {cores} CPU cores, the better "
+        "validated one kept (train.population=1: one learner)"
+    )
 
 
 def member_config(plain: Mapping[str, Any], index: int) -> dict[str, Any]:
@@ -340,7 +401,7 @@ def train_population(cfg: Any, run_dir: str | Path | None = None) -> dict[str, A
 
     plain = _plain_cfg(cfg)
     _, train_cfg = validate_config(plain)  # bad values raise before anything starts
-    size = train_cfg.population
+    size, _why = resolve_size(plain, single_run=True)
     jobs = _check(plain, size, train_cfg.population_jobs)
     out = _run_dir(run_dir)
     if plain.get("resume"):  # the members go on in the population's own directories

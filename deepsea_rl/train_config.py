@@ -400,7 +400,7 @@ class TrainConfig:
     deploy_balance_bearing: tuple[float, float] | list[float] = BALANCE_BEARING
     validation_snapshots: bool = False
     validation: ValidationSettings | Mapping[str, Any] | None = None
-    population: int = 1
+    population: int | str = "auto"
     population_jobs: int | None = None
 
     def __post_init__(self) -> None:
@@ -474,8 +474,8 @@ class TrainConfig:
         check_bearing_band(self.deploy_balance_bearing, "train.deploy_balance_bearing")
         pop, jobs = self.population, self.population_jobs
         _need(
-            _is_int(pop) and pop >= 1,
-            f"train.population must be an integer >= 1, got {pop!r}",
+            pop == "auto" or (_is_int(pop) and pop >= 1),
+            f"train.population must be auto or an integer >= 1, got {pop!r}",
         )
         _need(
             jobs is None or (_is_int(jobs) and jobs >= 1),

@@ -1081,21 +1081,35 @@ def _exp_name(cfg: Mapping[str, Any]) -> str:
     return f"td3_{env}_n{cfg['algo']['nstep']}_s{cfg['seed']}"
 
 
+def _single_hydra_run() -> bool:
+    """Whether this process is ``train.py`` running one job (Hydra's RUN mode, not ``-m``)."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.RUN
+
+
 def train(cfg: Any, run_dir: str | Path | None = None) -> dict[str, Any]:
     """Run one training job from a composed config (``conf/config.yaml``); returns a summary.
 
     ``run_dir`` defaults to Hydra's output dir (or the cwd outside Hydra). With
     ``train.population`` > 1 it trains that many runs side by side instead
-    (:func:`deepsea_rl.population.train_population`). Sets
+    (:func:`deepsea_rl.population.train_population`); ``auto`` (the default) is 2 for a single
+    ``train.py`` run on a machine with two cores and 1 here when called from Python or in a
+    sweep job (:func:`deepsea_rl.population.resolve_size`). Sets
     ``torch.set_num_threads(algo.num_threads)`` and ``torch.set_float32_matmul_precision(
     algo.matmul_precision)`` for the run and restores both afterwards. Raises ``ValueError`` for
     a bad setting and :class:`~deepsea_rl.checkpoint.CheckpointError` for a bad ``resume=``.
     """
     plain = _plain_cfg(cfg)
     algo, train_cfg = validate_config(plain)
-    if train_cfg.population > 1:  # several independent runs, the best validated one kept
-        from deepsea_rl.population import train_population
+    from deepsea_rl.population import resolve_size, train_population
 
+    size, why = resolve_size(plain, single_run=_single_hydra_run())
+    if train_cfg.population == "auto":
+        print(why, flush=True)
+    plain["train"]["population"] = size  # the run's saved config holds the number
+    if size > 1:  # several independent runs, the best validated one kept
         return train_population(plain, run_dir)
     out = _run_dir(run_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -245,3 +245,100 @@ def test_ctrl_c_stops_every_member_at_a_checkpoint(tmp_path) -> None:
         member = json.loads((run / "members" / str(i) / "summary.json").read_text())
         assert member["interrupted"] and member["stop_reason"] == "SIGINT"
         assert (run / "members" / str(i) / "checkpoints" / "last.pt").is_file()
+
+
+def _plain(**train: object) -> dict:
+    """A config as resolve_size reads it: validation on, one thread, CPU."""
+    return {
+        "seed": 0,
+        "algo": {"num_threads": 1, "device": "cpu"},
+        "train": {"population": "auto", "validate_every_frames": 100, **train},
+    }
+
+
+def test_auto_is_two_learners_for_a_single_run_on_two_cores(monkeypatch) -> None:
+    """auto: 2 for a single train.py run on >= 2 cores; 1 on one core; integers pass as given."""
+    from deepsea_rl.population import resolve_size
+
+    monkeypatch.setattr("os.cpu_count", lambda: 2)
+    assert resolve_size(_plain(), single_run=True)[0] == 2
+    assert resolve_size(_plain(population=3), single_run=False) == (3, "train.population=3")
+    monkeypatch.setattr("os.cpu_count", lambda: 1)
+    size, why = resolve_size(_plain(), single_run=True)
+    assert size == 1 and "1 CPU cores" in why
+
+
+@pytest.mark.parametrize(
+    ("change", "single_run", "reason"),
+    [
+        ({}, False, "a sweep job"),
+        ({"validate_every_frames": 0}, True, "validation off"),
+        ({"device": "cuda"}, True, "algo.device=cuda"),
+        ({"num_threads": 2}, True, "algo.num_threads=2"),
+        ({"num_threads": 0}, True, "algo.num_threads=all"),
+    ],
+)
+def test_auto_is_one_learner_where_two_would_not_pay(change, single_run, reason, monkeypatch):
+    """auto: 1 in a sweep job or from Python, validation off, on a GPU, or short of cores."""
+    from deepsea_rl.population import resolve_size
+
+    monkeypatch.setattr("os.cpu_count", lambda: 2)
+    plain = _plain()
+    for key, value in change.items():
+        plain["algo" if key in ("device", "num_threads") else "train"][key] = value
+    size, why = resolve_size(plain, single_run=single_run)
+    assert size == 1 and reason in why
+
+
+def test_auto_resumes_a_population_with_its_members(tmp_path) -> None:
+    """auto with resume=: a population directory's member count, a plain run's 1."""
+    from deepsea_rl.population import resolve_size, resume_members
+
+    for i in (0, 1, 2, 4):  # 3 is missing: members 0..2 count
+        (tmp_path / "members" / str(i)).mkdir(parents=True)
+    assert resume_members(tmp_path) == 3 and resume_members(None) == 0
+    assert resolve_size({**_plain(), "resume": str(tmp_path)}, single_run=False)[0] == 3
+    plain_run = {**_plain(), "resume": str(tmp_path / "members" / "0")}
+    assert resolve_size(plain_run, single_run=True)[0] == 1
+
+
+def test_train_from_python_with_auto_is_one_run(tmp_path) -> None:
+    """train() called from Python (not train.py) with the default auto trains one run."""
+    summary = train(_cfg("train.population=auto", "train.frames=160"), run_dir=tmp_path)
+    assert summary["frames"] == 160 and "population" not in summary
+    assert not (tmp_path / "members").exists()
+    cfg = load_checkpoint(tmp_path / "checkpoints" / "final.pt")["config"]
+    assert cfg["train"]["population"] == 1  # the saved config holds the number
+
+
+def test_train_py_default_trains_two_learners_and_a_sweep_job_one(tmp_path) -> None:
+    """`python train.py` (auto) trains 2 members on a >= 2-core machine; `-m` one per job."""
+    import os
+    import subprocess
+    import sys
+
+    from test_training import TINY
+    from tiny import subprocess_env
+
+    tiny = [o for o in TINY if not o.startswith("train.population")]
+    common = [*tiny, "train.frames=160", "train.validate_every_frames=160",
+              f"train.validation={VAL}", "train.export=false"]  # fmt: skip
+    run = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), *common, f"hydra.run.dir={run}"],
+        env=subprocess_env(), capture_output=True, text=True, timeout=240,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    two = (os.cpu_count() or 1) >= 2
+    assert (run / "population.json").is_file() == two
+    assert ("train.population=auto: 2 learners" in proc.stdout) == two
+    sweep = tmp_path / "sweep"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), "-m", "seed=3", *common,
+         f"hydra.sweep.dir={sweep}"],
+        env=subprocess_env(), capture_output=True, text=True, timeout=240,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (job,) = [p for p in sweep.iterdir() if p.is_dir() and not p.name.startswith(".")]
+    assert (job / "checkpoints" / "final.pt").is_file() and not (job / "members").exists()
+    assert "a sweep job" in proc.stdout
