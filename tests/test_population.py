@@ -342,3 +342,17 @@ def test_train_py_default_trains_two_learners_and_a_sweep_job_one(tmp_path) -> N
     (job,) = [p for p in sweep.iterdir() if p.is_dir() and not p.name.startswith(".")]
     assert (job / "checkpoints" / "final.pt").is_file() and not (job / "members").exists()
     assert "a sweep job" in proc.stdout
+
+
+def test_scalar_logs_of_a_population_are_its_kept_members(tmp_path) -> None:
+    """read_scalar_logs(<population dir>) reads the kept member's curves, not both mixed."""
+    from deepsea_rl.evaluation.plotting import read_scalar_logs
+
+    for i, loss in ((0, 1.5), (1, 9.0)):  # member 1 sorts last: it would win a mixed read
+        scalars = tmp_path / "members" / str(i) / "logs" / "td3" / "scalars" / "train"
+        scalars.mkdir(parents=True)
+        (scalars / "loss.csv").write_text(f"10,{loss}\n20,{loss}\n")
+    chosen = str(tmp_path / "members" / "0")
+    (tmp_path / "population.json").write_text(json.dumps({"chosen_run_dir": chosen}))
+    assert read_scalar_logs(tmp_path)["train/loss"][1].tolist() == [1.5, 1.5]
+    assert read_scalar_logs(tmp_path / "members" / "1")["train/loss"][1].tolist() == [9.0, 9.0]

@@ -34,6 +34,7 @@ from deepsea_rl.evaluation.metrics import OUTCOMES, classify_outcome, polyline_d
 from deepsea_rl.evaluation.protocols import reference_path
 from deepsea_rl.evaluation.report import PAPER_DIRECTIONS_DEG, PAPER_TABLE7
 from deepsea_rl.evaluation.settings import PATH_PROTOCOLS
+from deepsea_rl.population import chosen_member_dir
 
 __all__ = [
     "draw_footprint",
@@ -416,9 +417,11 @@ def read_scalar_logs(run_dir: str | Path) -> dict[str, tuple[np.ndarray, np.ndar
     header; ``name`` may contain ``/``) and, more loosely, any other CSV with a header whose
     columns are numbers (each column becomes ``<file stem>/<column>`` against the first column
     or the row index). Unparsable lines, non-finite values and empty files are skipped;
-    duplicate steps (a resumed run) keep the last value.
+    duplicate steps (a resumed run) keep the last value. A population's run directory
+    (``train.population``, ``population.json``) reads its kept member's ``members/<i>/``.
     """
     run_dir = Path(run_dir)
+    run_dir = chosen_member_dir(run_dir) or run_dir  # not both members' curves mixed
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     if not run_dir.exists():
         return out
