@@ -133,9 +133,15 @@ class PhaseTimer:
 
 
 def read_scalars(run_dir: str | Path) -> dict[str, tuple[list[int], list[float]]]:
-    """All ``CSVLogger`` scalars below ``run_dir``: ``{"train/success_rate": (steps, values)}``."""
+    """All ``CSVLogger`` scalars below ``run_dir``: ``{"train/success_rate": (steps, values)}``.
+
+    A population's run directory (``population.json``) reads its kept member's.
+    """
+    from deepsea_rl.population import chosen_member_dir
+
+    run_dir = chosen_member_dir(run_dir) or Path(run_dir)
     out: dict[str, tuple[list[int], list[float]]] = {}
-    for path in sorted(Path(run_dir).rglob("scalars/**/*.csv")):
+    for path in sorted(run_dir.rglob("scalars/**/*.csv")):
         parts = path.parts
         k = len(parts) - 1 - parts[::-1].index("scalars")
         name = "/".join(parts[k + 1 :])[: -len(".csv")]

@@ -347,6 +347,7 @@ def test_train_py_default_trains_two_learners_and_a_sweep_job_one(tmp_path) -> N
 def test_scalar_logs_of_a_population_are_its_kept_members(tmp_path) -> None:
     """read_scalar_logs(<population dir>) reads the kept member's curves, not both mixed."""
     from deepsea_rl.evaluation.plotting import read_scalar_logs
+    from deepsea_rl.logging_utils import read_scalars
 
     for i, loss in ((0, 1.5), (1, 9.0)):  # member 1 sorts last: it would win a mixed read
         scalars = tmp_path / "members" / str(i) / "logs" / "td3" / "scalars" / "train"
@@ -356,3 +357,4 @@ def test_scalar_logs_of_a_population_are_its_kept_members(tmp_path) -> None:
     (tmp_path / "population.json").write_text(json.dumps({"chosen_run_dir": chosen}))
     assert read_scalar_logs(tmp_path)["train/loss"][1].tolist() == [1.5, 1.5]
     assert read_scalar_logs(tmp_path / "members" / "1")["train/loss"][1].tolist() == [9.0, 9.0]
+    assert read_scalars(tmp_path)["train/loss"] == ([10, 20], [1.5, 1.5])  # the same for the CSVs
