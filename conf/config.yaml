@@ -60,7 +60,7 @@ train:
   # under members/<i>/) and keep the one whose best.pt has the highest validation score: its
   # best.pt / final.pt / export are copied into this run dir (deepsea_rl/population.py).
   # auto: 2 for a single `python train.py` run on >= 2 CPU cores (one learner per core, the same
-  # wall time; 8 seeds: targets met 8.25 vs 7.75 per seed, never fewer, docs/experiments.md), 1 for
+  # wall time; 10 seeds: targets met 8.10 vs 7.70 per seed, docs/experiments.md), 1 for
   # each job of a -m sweep and for train() called from Python; resume=<dir>: its member count.
   # 1: one learner, the plain run of `seed`
   population: auto

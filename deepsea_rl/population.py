@@ -1,13 +1,14 @@
 """Independent learners side by side, the best validated one kept (``train.population``).
 
-``python train.py env=dte algo.nstep=5 train.population=2`` trains two complete, independent
-runs at once, one process each (``train.population_jobs`` at a time, default one per core),
-and keeps the member whose ``best.pt`` has the highest validation score
-(:mod:`deepsea_rl.validation`; the validation set does not depend on the training seed, so the
-scores compare like with like). Member ``i`` is exactly the run ``python train.py seed=<seed +
-1000 i> ...`` with the same other settings: member 0 is the plain run of ``seed``, and the
-stride keeps the members of seeds 0 … 999 apart, so a sweep over ``seed`` never trains one
-member twice.
+``python train.py env=dte algo.nstep=5`` (``train.population=auto``, the default:
+:func:`resolve_size` makes it 2 for a single run on a machine with two cores) or
+``train.population=2`` trains two complete, independent runs at once, one process each
+(``train.population_jobs`` at a time, default one per core), and keeps the member whose
+``best.pt`` has the highest validation score (:mod:`deepsea_rl.validation`; the validation set
+does not depend on the training seed, so the scores compare like with like). Member ``i`` is
+exactly the run ``python train.py seed=<seed + 1000 i> train.population=1 ...`` with the same
+other settings: member 0 is the plain run of ``seed``, and the stride keeps the members of
+seeds 0 … 999 apart, so a sweep over ``seed`` never trains one member twice.
 
 The run directory then holds::
 
@@ -24,9 +25,10 @@ test results vary more between seeds than between most settings tried, and the v
 score ranks the seeds' actors well enough to avoid the worst ones, at the cost of the second
 core that a one-learner run leaves idle.
 
-``python train.py resume=<run dir> train.population=2 <same overrides>`` resumes every member in
-its own ``members/<i>/`` and chooses again. :func:`select_member` redoes the choice from the
-members' ``summary.json`` (``python -m deepsea_rl.population select <run dir>`` from the shell).
+``python train.py resume=<run dir> <same overrides>`` resumes every member in its own
+``members/<i>/`` (``auto`` takes the directory's member count) and chooses again.
+:func:`select_member` redoes the choice from the members' ``summary.json``
+(``python -m deepsea_rl.population select <run dir>`` from the shell).
 """
 
 from __future__ import annotations
