@@ -5,15 +5,17 @@
     python bench/population_throughput.py --frames 2000 --override train.validate_every_frames=1000
 
 Each pair runs ``python train.py env=dte algo.nstep=5 seed=S train.frames=F`` twice, in turn
-(the order flips each pair): with ``train.population=1`` (one learner, one core) and with
-``train.population=2`` (what ``auto`` gives a single run on a 2-core machine: two learners, a
-process and a core each). Per run it reports the process's wall seconds (start-up, env
-compile, validation and checkpoints included) and the training loop's frames/s of every
-learner (``summary.json``); per pair the ratio of env frames trained per wall second, two
-learners / one. It also checks that member 0 of the population is the one-learner run of the
-same seed: its ``final.pt`` actor weights must equal the one-learner run's bit for bit (the
-learning per frame is unchanged; only the second core gets a learner of its own). Run it on an
-otherwise idle machine. Not a test.
+(the order flips each pair):
+with ``train.population=1`` (one learner, one core) and with ``train.population=2`` (what
+``auto`` gives a single run on a 2-core machine: two learners, a process and a core each). Per
+run it reports the process's wall seconds (start-up, env compile, validation and checkpoints
+included) and the training loop's frames/s of every learner (``summary.json``); per pair the
+ratio of env frames trained per wall second, two learners / one. A short untimed run first
+fills the compile cache, so that no timed run pays a cold compile (without it the first run,
+one learner, trained at 439 frames/s against its successors' 565-570). It also checks that
+member 0 of the population is the one-learner run of the same seed: its ``final.pt`` actor
+weights must equal the one-learner run's bit for bit (the learning per frame is unchanged; only
+the second core gets a learner of its own). Run it on an otherwise idle machine. Not a test.
 """
 
 from __future__ import annotations
@@ -72,10 +74,20 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=24)
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     parser.add_argument("--override", nargs="*", default=[], help="more train.py overrides")
+    parser.add_argument(
+        "--no-warmup", dest="warmup", action="store_false",
+        help="skip the short untimed run that compiles the env step first",
+    )  # fmt: skip
     args = parser.parse_args()
     print(f"{os.cpu_count()} CPU cores; {args.frames} frames per learner, seed {args.seed}")
     rows, extra = [], list(args.override)
     with tempfile.TemporaryDirectory(prefix="pop_bench_") as tmp:
+        if args.warmup:  # fills the inductor cache (env step, validation), so no timed run
+            start = time.perf_counter()  # pays a cold compile the other does not
+            warm = ["algo.env_compile_step=true", "train.validate_every_frames=2048",
+                    "algo.warmup_frames=1024", *extra]  # fmt: skip
+            _run(1, 4096, args.seed, Path(tmp) / "warmup", warm)
+            print(f"warm-up (not timed against anything): {time.perf_counter() - start:.1f} s")
         for p in range(args.pairs):
             order = (1, 2) if p % 2 == 0 else (2, 1)
             runs = {}
