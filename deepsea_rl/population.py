@@ -161,12 +161,11 @@ def _check(plain: Mapping[str, Any], size: int, jobs: int | None) -> int:
     """
     resume = plain.get("resume")
     if resume:
-        members = Path(str(resume)) / MEMBERS_DIR
-        missing = [i for i in range(size) if not (members / str(i)).is_dir()]
-        if missing:
+        found = resume_members(resume)  # members/0 .. members/<found - 1>
+        if found < size:
             raise ValueError(
                 f"train.population={size} resumes a population run directory, but "
-                f"resume={resume!r} has no {MEMBERS_DIR}/{missing[0]}/ (a single run resumes "
+                f"resume={resume!r} has no {MEMBERS_DIR}/{found}/ (a single run resumes "
                 "with train.population=1)"
             )
     every = plain["train"].get("validate_every_frames")
