@@ -57,14 +57,23 @@ train:
   # (actor-only; each loads in evaluate.py), to compare them or re-select a checkpoint later
   validation_snapshots: false
   # >1: train this many independent runs side by side (member i: seed + 1000 i, a process each
-  # under members/<i>/) and keep the one whose best.pt has the highest validation score: its
-  # best.pt / final.pt / export are copied into this run dir (deepsea_rl/population.py).
+  # under members/<i>/) and keep one (population_rank): its best.pt / final.pt / export are
+  # copied into this run dir (deepsea_rl/population.py).
   # auto: 2 for a single `python train.py` run on >= 2 CPU cores (one learner per core, the same
   # wall time; 10 seeds: targets met 8.10 vs 7.70 per seed, docs/experiments.md), 1 for
   # each job of a -m sweep and for train() called from Python; resume=<dir>: its member count.
   # 1: one learner, the plain run of `seed`
   population: auto
   population_jobs: null  # members at once (null: one per CPU core, at most population)
+  # which member to keep: targets = most of the nine acceptance targets
+  # (deepsea_rl/evaluation/targets.py) met by its best.pt on evaluate.py's protocols at
+  # population_rank_seed (not the test seed 0), ties to the validation score (~20 s per member
+  # at 500 trials); validation = the highest validation score. 17 runs: Spearman with the test
+  # set's targets met 0.84 (targets) vs 0.46 (validation) (docs/experiments.md, "Ranking the
+  # members on a held-out suite")
+  population_rank: targets
+  population_rank_trials: 500  # trials per protocol of the ranking suite (x 8 for multidir)
+  population_rank_seed: 1000003  # evaluation seed of the ranking suite (0, the test set, refused)
   # validation: the deterministic actor on a fixed set (seeds no test protocol uses), one batch
   validate_every_frames: 100000  # run it every this many env frames (null or 0 = off)
   validation:  # rows of each group in the validation batch (see deepsea_rl/validation.py)

@@ -4,8 +4,11 @@
 :func:`resolve_size` makes it 2 for a single run on a machine with two cores) or
 ``train.population=2`` trains two complete, independent runs at once, one process each
 (``train.population_jobs`` at a time, default one per core), and keeps the member whose
-``best.pt`` has the highest validation score (:mod:`deepsea_rl.validation`; the validation set
-does not depend on the training seed, so the scores compare like with like). Member ``i`` is
+``best.pt`` meets the most acceptance targets (:mod:`deepsea_rl.evaluation.targets`) on a
+**ranking suite**: ``evaluate.py``'s protocols on a held-out seed
+(``train.population_rank_seed``, default 1000003; the test set is seed 0), ties broken by the
+validation score (:mod:`deepsea_rl.validation`). ``train.population_rank=validation`` keeps
+the highest validation score instead, as before 2026-12-22. Member ``i`` is
 exactly the run ``python train.py seed=<seed + 1000 i> train.population=1 ...`` with the same
 other settings: member 0 is the plain run of ``seed``, and the stride keeps the members of
 seeds 0 … 999 apart, so a sweep over ``seed`` never trains one member twice.
@@ -14,25 +17,29 @@ The run directory then holds::
 
     members/<i>/                 a complete run directory per member (its own logs, checkpoints)
     members/<i>/train.log        the member's stdout and stderr
+    members/<i>/ranking/         evaluate.py's outputs of the ranking suite on its best.pt
     checkpoints/best.pt          copy of the chosen member's best.pt (what evaluate.py takes)
     checkpoints/final.pt         copy of the chosen member's final.pt
     actor_exported.pt2           copy of the chosen member's export (if it wrote one)
     population.json              every member's seed, score, frames and outcome; the choice
     summary.json                 the chosen member's summary plus the population block
 
-Why (docs/experiments.md, "Two learners, the better validated one kept"): the default run's
-test results vary more between seeds than between most settings tried, and the validation
-score ranks the seeds' actors well enough to avoid the worst ones, at the cost of the second
-core that a one-learner run leaves idle.
+Why (docs/experiments.md, "Two learners, the better validated one kept" and "Ranking the
+members on a held-out suite"): the default run's test results vary more between seeds than
+between most settings tried, and a second learner costs only the core that a one-learner run
+leaves idle. The validation score ranks runs by targets met with Spearman 0.46 over 17 runs;
+the ranking suite (~20 s per member) with 0.84.
 
 ``python train.py resume=<run dir> <same overrides>`` resumes every member in its own
 ``members/<i>/`` (``auto`` takes the directory's member count) and chooses again.
 :func:`select_member` redoes the choice from the members' ``summary.json``
-(``python -m deepsea_rl.population select <run dir>`` from the shell).
+(``python -m deepsea_rl.population select <run dir> [--rule=validation]`` from the shell).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -58,6 +65,13 @@ RECORD = "population.json"
 #: ``train.population=auto``: this many learners for a single run on a machine with the cores.
 AUTO = "auto"
 AUTO_SIZE = 2
+
+#: ``train.population_rank``: most targets met on the ranking suite, or the validation score.
+RANK_RULES = ("targets", "validation")
+#: ``members/<i>/RANK_DIR``: the ranking suite's evaluate.py outputs and ``ranking.json``.
+RANK_DIR = "ranking"
+#: The test set's evaluation seed, which the ranking suite must not use.
+TEST_SEED = 0
 
 
 class PopulationError(RuntimeError):
@@ -320,10 +334,109 @@ def _member_summary(run_dir: Path) -> dict[str, Any] | None:
         return None
 
 
-def select_member(run_dir: str | Path) -> dict[str, Any]:
-    """Choose the member with the highest ``best_score`` and copy its files up; returns the record.
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
-    Ties keep the lower index. Reads ``<run_dir>/members/<i>/summary.json``; writes
+
+def rank_member(member_dir: str | Path, *, trials: int, seed: int) -> dict[str, Any]:
+    """The ranking suite on one member's ``best.pt``; returns its ``ranking.json`` record.
+
+    Runs ``evaluate.py``'s target protocols (``targets.TARGET_PROTOCOLS``, ``trials`` each,
+    evaluation ``seed``; env and test geometry as ``evaluate.py`` has them by default) and
+    writes ``metrics.json``, ``report.md`` and ``ranking.json`` (targets met, the nine rows,
+    the checkpoint's SHA-256) into ``<member_dir>/ranking/``. A record for the
+    same file, seed and trials is reused, so choosing again costs nothing.
+    """
+    from deepsea_rl.evaluation import run_evaluation
+    from deepsea_rl.evaluation.targets import TARGET_PROTOCOLS, target_rows, targets_met
+    from deepsea_rl.study.jobs import evaluation_config
+
+    check_rank_settings("targets", trials, seed)
+    member_dir = Path(member_dir)
+    best = member_dir / "checkpoints" / "best.pt"
+    if not best.is_file():
+        raise PopulationError(f"member {str(member_dir)!r} has no checkpoints/best.pt to rank")
+    out = member_dir / RANK_DIR
+    digest = _sha256(best)
+    try:
+        cached = json.loads((out / "ranking.json").read_text())
+        if (cached["checkpoint_sha256"], cached["seed"], cached["trials"]) == (
+            digest,
+            seed,
+            trials,
+        ):
+            return cached
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    options = {
+        "protocol": ",".join(TARGET_PROTOCOLS),
+        "trials": trials,
+        "seed": seed,
+        "figures": False,
+        "save_rollouts": False,
+        "progress": False,
+    }
+    t0 = time.perf_counter()
+    cfg = evaluation_config(best, options)
+    cfg["run_dir"] = str(member_dir)
+    metrics = run_evaluation(cfg, out)
+    record = {
+        "targets_met": targets_met(metrics),
+        "rows": target_rows(metrics),
+        "seed": seed,
+        "trials": trials,
+        "checkpoint": str(best),
+        "checkpoint_sha256": digest,
+        "wall_s": round(time.perf_counter() - t0, 3),
+    }
+    (out / "ranking.json").write_text(json.dumps(record, indent=2))
+    return record
+
+
+def check_rank_settings(rule: Any, trials: Any, seed: Any) -> None:
+    """``train.population_rank`` / ``_trials`` / ``_seed``; raises ValueError naming the value."""
+    if rule not in RANK_RULES:
+        raise ValueError(f"train.population_rank must be one of {list(RANK_RULES)}, got {rule!r}")
+    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
+        raise ValueError(f"train.population_rank_trials must be an integer >= 1, got {trials!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"train.population_rank_seed must be an integer >= 0, got {seed!r}")
+    if seed == TEST_SEED:
+        raise ValueError(
+            f"train.population_rank_seed={seed} is evaluate.py's test set (seed {TEST_SEED}): "
+            "ranking on it would choose the member by its test result; use another seed"
+        )
+
+
+def _rank_settings(member_dirs: list[Path]) -> tuple[str, int, int]:
+    """The ranking settings saved in member 0's config (the defaults for older runs)."""
+    from deepsea_rl.train_config import TrainConfig
+
+    defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+    train: dict[str, Any] = {}
+    try:
+        train = json.loads((member_dirs[0] / MEMBER_CONFIG).read_text()).get("train") or {}
+    except (OSError, ValueError, AttributeError):
+        pass
+    keys = ("population_rank", "population_rank_trials", "population_rank_seed")
+    rule, trials, seed = (train.get(k, defaults[k]) for k in keys)
+    return rule, trials, seed
+
+
+def select_member(
+    run_dir: str | Path,
+    *,
+    rule: str | None = None,
+    trials: int | None = None,
+    seed: int | None = None,
+) -> dict[str, Any]:
+    """Choose a member and copy its files up; returns the record (``population.json``).
+
+    ``rule`` ``targets`` (the default): the most targets met by the member's ``best.pt`` on the
+    ranking suite (:func:`rank_member`, ``trials`` per protocol at evaluation ``seed``), ties to
+    the higher validation ``best_score``, then the lower index. ``validation``: the highest
+    ``best_score``, ties to the lower index. Unset arguments come from the members' saved
+    config (``train.population_rank*``). Reads ``<run_dir>/members/<i>/summary.json``; writes
     ``population.json`` and copies :data:`CHOSEN_FILES` into ``run_dir``. Raises
     :class:`PopulationError` when there are no members or none has a validation score.
     """
@@ -334,6 +447,11 @@ def select_member(run_dir: str | Path) -> dict[str, Any]:
     )
     if not member_dirs:
         raise PopulationError(f"{str(run_dir)!r} has no {MEMBERS_DIR}/<i>/ run directories")
+    saved = _rank_settings(member_dirs)
+    rule = saved[0] if rule is None else rule
+    trials = saved[1] if trials is None else trials
+    seed = saved[2] if seed is None else seed
+    check_rank_settings(rule, trials, seed)
     rows = []
     for d in member_dirs:
         s = _member_summary(d) or {}
@@ -360,7 +478,21 @@ def select_member(run_dir: str | Path) -> dict[str, Any]:
             f"no member of {str(run_dir)!r} has a validation score (summary.json best_score); "
             "did they run long enough to validate once (train.validate_every_frames)?"
         )
-    chosen = max(scored, key=lambda r: (r["best_score"], -r["index"]))
+    if rule == "targets":
+        for r in scored:
+            ranking = rank_member(r["run_dir"], trials=trials, seed=seed)
+            r["rank_targets_met"] = ranking["targets_met"]
+            r["rank_rows"] = {row["label"]: row["value"] for row in ranking["rows"]}
+            r["rank_wall_s"] = ranking["wall_s"]
+        chosen = max(scored, key=lambda r: (r["rank_targets_met"], r["best_score"], -r["index"]))
+        how = (
+            f"most targets met (deepsea_rl.evaluation.targets) by each member's best.pt on the "
+            f"ranking suite: evaluate.py's protocols at seed {seed}, {trials} trials; "
+            "ties: higher best_score, then lower index"
+        )
+    else:
+        chosen = max(scored, key=lambda r: (r["best_score"], -r["index"]))
+        how = "highest best_score (validation score of each member's best.pt); ties: lower index"
     src = Path(chosen["run_dir"])
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     copied = []
@@ -372,7 +504,8 @@ def select_member(run_dir: str | Path) -> dict[str, Any]:
         "chosen": chosen["index"],
         "chosen_seed": chosen["seed"],
         "chosen_run_dir": chosen["run_dir"],
-        "rule": "highest best_score (validation score of each member's best.pt); ties: lower index",
+        "rule": how,
+        "rank": {"rule": rule, "trials": trials, "seed": seed},
         "copied": copied,
         "members": rows,
     }
@@ -433,7 +566,18 @@ def train_population(cfg: Any, run_dir: str | Path | None = None) -> dict[str, A
             "checkpoint": str(out / MEMBERS_DIR),
             "run_dir": str(out),
         }
-    record = select_member(out)
+    rank = (
+        train_cfg.population_rank,
+        train_cfg.population_rank_trials,
+        train_cfg.population_rank_seed,
+    )
+    if rank[0] == "targets":
+        print(
+            f"population: ranking the members' best.pt on evaluate.py's protocols (seed "
+            f"{rank[2]}, {rank[1]} trials; ~20 s each at 500 trials)",
+            flush=True,
+        )
+    record = select_member(out, rule=rank[0], trials=rank[1], seed=rank[2])
     summary = dict(_member_summary(Path(record["chosen_run_dir"])) or {})
     summary.update(
         run_dir=str(out),
@@ -443,9 +587,19 @@ def train_population(cfg: Any, run_dir: str | Path | None = None) -> dict[str, A
         population_seconds=time.perf_counter() - start,
     )
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
-    scores = ", ".join(f"seed {r['seed']}: {r['best_score']}" for r in record["members"])
-    print(f"population: kept member {record['chosen']} (seed {record['chosen_seed']}); {scores}")
+    kept = f"population: kept member {record['chosen']} (seed {record['chosen_seed']})"
+    print(f"{kept}; {_scores(record)}")
     return summary
+
+
+def _scores(record: Mapping[str, Any]) -> str:
+    """Each member's ranking figures, for the log line."""
+    parts = []
+    for r in record["members"]:
+        met = r.get("rank_targets_met")
+        ranked = f"{met} of 9 targets on the ranking suite, " if met is not None else ""
+        parts.append(f"seed {r['seed']}: {ranked}validation score {r['best_score']}")
+    return "; ".join(parts)
 
 
 def _member_main(run_dir: str) -> int:
@@ -465,19 +619,28 @@ def _member_main(run_dir: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m deepsea_rl.population select <run dir>`` (``member`` is internal)."""
+    """``python -m deepsea_rl.population select <run dir> [--rule=R]`` (``member``: internal)."""
     args = list(sys.argv[1:] if argv is None else argv)
     if len(args) == 2 and args[0] == "member":
         return _member_main(args[1])
-    if len(args) == 2 and args[0] == "select":
+    if len(args) in (2, 3) and args[0] == "select":
+        rule = None
+        if len(args) == 3:
+            if not args[2].startswith("--rule="):
+                print(f"error: unknown option {args[2]!r}; known: --rule=", file=sys.stderr)
+                return 2
+            rule = args[2].removeprefix("--rule=")
         try:
-            record = select_member(args[1])
-        except PopulationError as err:
+            record = select_member(args[1], rule=rule)
+        except (PopulationError, ValueError) as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
         print(json.dumps(record, indent=2))
         return 0
-    print("usage: python -m deepsea_rl.population select <run dir>", file=sys.stderr)
+    print(
+        "usage: python -m deepsea_rl.population select <run dir> [--rule=targets|validation]",
+        file=sys.stderr,
+    )
     return 2
 
 

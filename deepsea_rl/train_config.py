@@ -402,6 +402,9 @@ class TrainConfig:
     validation: ValidationSettings | Mapping[str, Any] | None = None
     population: int | str = "auto"
     population_jobs: int | None = None
+    population_rank: str = "targets"
+    population_rank_trials: int = 500
+    population_rank_seed: int = 1000003
 
     def __post_init__(self) -> None:
         self._check_length()
@@ -480,6 +483,11 @@ class TrainConfig:
         _need(
             jobs is None or (_is_int(jobs) and jobs >= 1),
             f"train.population_jobs must be null or an integer >= 1, got {jobs!r}",
+        )
+        from deepsea_rl.population import check_rank_settings
+
+        check_rank_settings(
+            self.population_rank, self.population_rank_trials, self.population_rank_seed
         )
         ck_frames, ck_min = self.checkpoint_every_frames, self.checkpoint_every_minutes
         _need(

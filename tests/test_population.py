@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -16,6 +17,7 @@ from deepsea_rl.population import (
     main,
     member_config,
     member_seeds,
+    rank_member,
     select_member,
     train_population,
 )
@@ -96,21 +98,80 @@ def test_member_is_the_plain_run_of_its_seed(population, tmp_path) -> None:
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
-def test_select_breaks_ties_by_lower_index_and_needs_a_score(tmp_path) -> None:
-    """Equal scores keep member 0; members without a score are skipped; none scored raises."""
-    for i, score in enumerate([0.5, 0.5, None]):
-        d = tmp_path / "members" / str(i)
-        (d / "checkpoints").mkdir(parents=True)
+def _members(root: Path, scores: list, ranked: list | None = None, seed: int = 1) -> None:
+    """Fake members: summary.json with ``scores``, a best.pt, and (``ranked``) a cached ranking
+    record with that many targets met for the ranking suite at ``seed``, 500 trials."""
+    for i, score in enumerate(scores):
+        d = root / "members" / str(i)
+        (d / "checkpoints").mkdir(parents=True, exist_ok=True)
         (d / "checkpoints" / "best.pt").write_bytes(bytes([i]))
         (d / "summary.json").write_text(json.dumps({"best_score": score}))
-    assert select_member(tmp_path)["chosen"] == 0
+        if ranked is not None:
+            (d / "ranking").mkdir(exist_ok=True)
+            digest = hashlib.sha256(bytes([i])).hexdigest()
+            record = {"targets_met": ranked[i], "rows": [], "seed": seed, "trials": 500,
+                      "checkpoint_sha256": digest, "wall_s": 0.0}  # fmt: skip
+            (d / "ranking" / "ranking.json").write_text(json.dumps(record))
+
+
+def test_select_breaks_ties_by_lower_index_and_needs_a_score(tmp_path) -> None:
+    """Validation rule: equal scores keep member 0; unscored members are skipped; none raises."""
+    _members(tmp_path, [0.5, 0.5, None])
+    assert select_member(tmp_path, rule="validation")["chosen"] == 0
     assert (tmp_path / "checkpoints" / "best.pt").read_bytes() == bytes([0])
     for i in (0, 1):
         (tmp_path / "members" / str(i) / "summary.json").write_text("{}")
     with pytest.raises(PopulationError, match="validation score"):
-        select_member(tmp_path)
+        select_member(tmp_path, rule="validation")
     with pytest.raises(PopulationError, match="no members"):
         select_member(tmp_path / "empty")
+
+
+def test_targets_rule_keeps_the_most_targets_then_the_score(tmp_path) -> None:
+    """Targets rule: most targets met on the suite wins over a higher score; ties go to the
+    score, then to the lower index; the record names the rule and each member's count."""
+    _members(tmp_path / "a", [0.9, 0.5, 0.7], ranked=[6, 8, 8])
+    record = select_member(tmp_path / "a", rule="targets", trials=500, seed=1)
+    assert record["chosen"] == 2 and record["rank"] == {"rule": "targets", "trials": 500, "seed": 1}
+    assert [m["rank_targets_met"] for m in record["members"]] == [6, 8, 8]
+    assert (tmp_path / "a" / "checkpoints" / "best.pt").read_bytes() == bytes([2])
+    assert select_member(tmp_path / "a", rule="validation", seed=1)["chosen"] == 0
+    _members(tmp_path / "b", [0.5, 0.5], ranked=[7, 7])
+    assert select_member(tmp_path / "b", rule="targets", trials=500, seed=1)["chosen"] == 0
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"rule": "best"}, r"population_rank must be one of .*, got 'best'"),
+        ({"trials": 0}, r"population_rank_trials must be an integer >= 1, got 0"),
+        ({"seed": 0}, r"population_rank_seed=0 is evaluate.py's test set"),
+        ({"seed": -2}, r"population_rank_seed must be an integer >= 0, got -2"),
+    ],
+)
+def test_bad_ranking_settings_name_the_value(kwargs, match, tmp_path) -> None:
+    """A bad rule, trial count or seed (0: the test set) is refused before anything is ranked."""
+    _members(tmp_path, [0.5, 0.6])
+    with pytest.raises(ValueError, match=match):
+        select_member(tmp_path, **kwargs)
+    assert not (tmp_path / "population.json").exists()
+
+
+def test_rank_member_runs_the_target_protocols_once_per_checkpoint(population) -> None:
+    """The ranking suite is evaluate.py's five target protocols at the given seed; its record
+    counts the targets of its metrics.json and is reused while best.pt is unchanged."""
+    from deepsea_rl.evaluation.targets import TARGET_PROTOCOLS, targets_met
+
+    run, _ = population
+    member = run / "members" / "0"
+    record = rank_member(member, trials=1, seed=1)
+    metrics = json.loads((member / "ranking" / "metrics.json").read_text())
+    assert set(TARGET_PROTOCOLS) <= set(metrics) and "repeat" not in metrics
+    assert metrics["meta"]["seed"] == 1 and metrics["meta"]["trials"] == 1
+    assert record["targets_met"] == targets_met(metrics) and len(record["rows"]) == 9
+    assert sum(r["met"] for r in record["rows"]) == record["targets_met"]
+    again = rank_member(member, trials=1, seed=1)
+    assert again == record  # cached: same SHA-256, seed and trials
 
 
 def test_select_from_the_shell(population, capsys) -> None:
@@ -123,11 +184,24 @@ def test_select_from_the_shell(population, capsys) -> None:
     assert main(["frobnicate"]) == 2
 
 
-def test_resume_continues_every_member_and_chooses_again(tmp_path) -> None:
-    """resume=<population dir> continues each member in members/<i>/ and redoes the choice."""
+def test_resume_continues_every_member_and_chooses_again(tmp_path, monkeypatch) -> None:
+    """resume=<population dir> continues each member in members/<i>/ and redoes the choice,
+    ranking by the configured suite (rank_member faked: member 1 meets more targets)."""
+    import deepsea_rl.population as population_module
+
+    calls = []
+
+    def fake_rank(member_dir, *, trials, seed):
+        calls.append((Path(member_dir).name, trials, seed))
+        return {"targets_met": int(Path(member_dir).name), "rows": [], "wall_s": 0.0}
+
+    monkeypatch.setattr(population_module, "rank_member", fake_rank)
     run = tmp_path / "run"
-    short = ("seed=5", "train.population=2", "algo.lr_schedule=constant")
+    short = ("seed=5", "train.population=2", "algo.lr_schedule=constant",
+             "train.population_rank=targets", "train.population_rank_trials=7",
+             "train.population_rank_seed=11")  # fmt: skip
     train_population(_cfg(*short, "train.frames=160"), run_dir=run)
+    assert calls == [("0", 7, 11), ("1", 7, 11)]
     summary = train_population(
         _cfg(*short, f"resume={run}", "train.frames=320"), run_dir=tmp_path / "elsewhere"
     )
@@ -136,6 +210,8 @@ def test_resume_continues_every_member_and_chooses_again(tmp_path) -> None:
         assert member["frames"] == 320 and member["resumed_from"]
     record = json.loads((run / "population.json").read_text())
     assert [m["frames"] for m in record["members"]] == [320, 320]
+    assert record["chosen"] == 1 and record["rank"] == {"rule": "targets", "trials": 7, "seed": 11}
+    assert len(calls) == 4
     assert summary["run_dir"] == str(run) and not (tmp_path / "elsewhere" / "members").exists()
 
 
@@ -148,6 +224,8 @@ def test_resume_continues_every_member_and_chooses_again(tmp_path) -> None:
         (["train.population=2", "train.population_jobs=0"], r"population_jobs.*0"),
         (["train.population=2", "train.validate_every_frames=null"], r"validate_every_frames"),
         (["train.population=2", "resume=/some/run"], r"resume='/some/run' has no members/0"),
+        (["train.population_rank=best"], r"population_rank must be one of .*got 'best'"),
+        (["train.population_rank_seed=0"], r"population_rank_seed=0 is evaluate.py's test set"),
     ],
 )
 def test_bad_population_settings_name_the_value(overrides, match, tmp_path) -> None:
@@ -320,7 +398,7 @@ def test_train_py_default_trains_two_learners_and_a_sweep_job_one(tmp_path) -> N
     from test_training import TINY
     from tiny import subprocess_env
 
-    tiny = [o for o in TINY if not o.startswith("train.population")]
+    tiny = [o for o in TINY if not o.startswith("train.population=")]
     common = [*tiny, "train.frames=160", "train.validate_every_frames=160",
               f"train.validation={VAL}", "train.export=false"]  # fmt: skip
     run = tmp_path / "run"

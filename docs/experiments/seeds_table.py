@@ -20,23 +20,19 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-#: (label, protocol, key, format, target) -- target: (">=" | "<=", value) from the issue.
-ROWS = (
-    ("obstacles completion", "obstacles", "completion_rate", "pct", (">=", 0.96)),
-    ("obstacles collisions", "obstacles", "collision_rate", "pct", ("<=", 0.02)),
+from deepsea_rl.evaluation.targets import TARGETS
+from deepsea_rl.evaluation.targets import targets_met as targets_met  # re-exported for the scripts
+
+#: (label, protocol, key, format, target) -- the nine targets of deepsea_rl.evaluation.targets.
+ROWS = tuple(
     (
-        "multidir average completion",
-        "multidir",
-        ("completion_rate", "average"),
-        "pct",
-        (">=", 0.96),
-    ),
-    ("straight deviation (m)", "straight", "deviation", "f3", ("<=", 0.20)),
-    ("straight speed (m/s)", "straight", "average_speed", "f3", (">=", 0.78)),
-    ("s_path completion", "s_path", "completion_rate", "pct", (">=", 0.98)),
-    ("s_path deviation (m)", "s_path", "deviation", "f3", ("<=", 0.40)),
-    ("s_path speed (m/s)", "s_path", "average_speed", "f3", (">=", 0.75)),
-    ("s_tight completion", "s_tight", "completion_rate", "pct", (">=", 0.90)),
+        t.label,
+        t.protocol,
+        t.key if len(t.key) > 1 else t.key[0],
+        "f3" if "(m" in t.label else "pct",
+        (t.op, t.value),
+    )
+    for t in TARGETS
 )
 
 
@@ -45,15 +41,6 @@ def value(metrics: dict, protocol: str, key) -> float:
     for k in key if isinstance(key, tuple) else (key,):
         node = node[k]
     return float(node)
-
-
-def targets_met(metrics: dict) -> int:
-    """How many of the issue's nine targets (``ROWS``) one evaluation meets."""
-    met = 0
-    for _, proto, key, _, (op, target) in ROWS:
-        v = value(metrics, proto, key)
-        met += v >= target if op == ">=" else v <= target
-    return met
 
 
 def fmt(x: float, kind: str) -> str:
