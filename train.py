@@ -2,7 +2,7 @@
 
     python train.py env=dte algo.nstep=5                     # one run -> outputs/<date>/<time>/
                                      # (train.population=auto: 2 learners, one per core, the
-                                     # better validated one kept; train.population=1: one)
+                                     # one meeting more targets kept; train.population=1: one)
     python train.py -m env=roe,ope,dte algo.nstep=1,2,3,4,5,6 seed=1,2,3   # sequential sweep
     python train.py -m hydra/launcher=joblib hydra.launcher.n_jobs=2 algo.nstep=1,5
     python train.py resume=outputs/2025-01-01/12-00-00       # continue a run (same overrides)
@@ -49,7 +49,7 @@ from deepsea_rl.training import train  # noqa: E402
 def main(cfg: DictConfig) -> dict | float:
     """Hydra entry point: one training run (or a population of them) in Hydra's output dir."""
     try:
-        summary = train(cfg)  # train.population > 1: several runs, the best validated one kept
+        summary = train(cfg)  # train.population > 1: several runs, the best ranked one kept
     except (CheckpointError, PopulationError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         raise SystemExit(2) from None

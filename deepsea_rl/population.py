@@ -1,4 +1,4 @@
-"""Independent learners side by side, the best validated one kept (``train.population``).
+"""Independent learners side by side, the one meeting the most targets kept (``train.population``).
 
 ``python train.py env=dte algo.nstep=5`` (``train.population=auto``, the default:
 :func:`resolve_size` makes it 2 for a single run on a machine with two cores) or
@@ -8,7 +8,7 @@
 **ranking suite**: ``evaluate.py``'s protocols on a held-out seed
 (``train.population_rank_seed``, default 1000003; the test set is seed 0), ties broken by the
 validation score (:mod:`deepsea_rl.validation`). ``train.population_rank=validation`` keeps
-the highest validation score instead, as before 2026-12-22. Member ``i`` is
+the highest validation score instead (the earlier rule). Member ``i`` is
 exactly the run ``python train.py seed=<seed + 1000 i> train.population=1 ...`` with the same
 other settings: member 0 is the plain run of ``seed``, and the stride keeps the members of
 seeds 0 … 999 apart, so a sweep over ``seed`` never trains one member twice.
@@ -114,7 +114,7 @@ def resolve_size(plain: Mapping[str, Any], *, single_run: bool) -> tuple[int, st
       job) or :func:`deepsea_rl.training.train` called from Python, not from ``train.py``;
     - 1 with validation off (nothing to choose by), with ``algo.device`` not ``cpu``, or with
       fewer CPU cores than :data:`AUTO_SIZE` × ``algo.num_threads`` (``0``/``null``: all cores);
-    - else :data:`AUTO_SIZE` (2): two learners, one core each, the better validated one kept.
+    - else :data:`AUTO_SIZE` (2): two learners, one core each, the better ranked one kept.
     """
     size = plain["train"].get("population", AUTO)
     if size != AUTO:
@@ -523,7 +523,7 @@ def chosen_member_dir(run_dir: str | Path) -> Path | None:
 
 
 def train_population(cfg: Any, run_dir: str | Path | None = None) -> dict[str, Any]:
-    """Train ``train.population`` members side by side and keep the best validated one.
+    """Train ``train.population`` members side by side and keep the best ranked one.
 
     Returns the chosen member's summary with ``run_dir``/``checkpoint``/``best_checkpoint``
     pointing at the copies in ``run_dir`` and a ``population`` block (:func:`select_member`'s

@@ -27,6 +27,7 @@ from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, fields
 from typing import TYPE_CHECKING, Any, TypeVar
 
+from deepsea_rl.population import AUTO, check_rank_settings
 from deepsea_rl.schedule import LR_SCHEDULES
 
 if TYPE_CHECKING:
@@ -400,7 +401,7 @@ class TrainConfig:
     deploy_balance_bearing: tuple[float, float] | list[float] = BALANCE_BEARING
     validation_snapshots: bool = False
     validation: ValidationSettings | Mapping[str, Any] | None = None
-    population: int | str = "auto"
+    population: int | str = AUTO
     population_jobs: int | None = None
     population_rank: str = "targets"
     population_rank_trials: int = 500
@@ -477,15 +478,13 @@ class TrainConfig:
         check_bearing_band(self.deploy_balance_bearing, "train.deploy_balance_bearing")
         pop, jobs = self.population, self.population_jobs
         _need(
-            pop == "auto" or (_is_int(pop) and pop >= 1),
+            pop == AUTO or (_is_int(pop) and pop >= 1),
             f"train.population must be auto or an integer >= 1, got {pop!r}",
         )
         _need(
             jobs is None or (_is_int(jobs) and jobs >= 1),
             f"train.population_jobs must be null or an integer >= 1, got {jobs!r}",
         )
-        from deepsea_rl.population import check_rank_settings
-
         check_rank_settings(
             self.population_rank, self.population_rank_trials, self.population_rank_seed
         )

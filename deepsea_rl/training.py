@@ -71,7 +71,7 @@ from deepsea_rl.evaluation.metrics import classify_outcome
 from deepsea_rl.keys import DONE, TERMINAL
 from deepsea_rl.logging_utils import PhaseTimer, close_logger, make_logger
 from deepsea_rl.observation import observation_dim, observed_obstacles_of
-from deepsea_rl.population import resolve_size, train_population
+from deepsea_rl.population import AUTO, resolve_size, train_population
 from deepsea_rl.replay import (
     augment_by_symmetry,
     make_replay_buffer,
@@ -1105,10 +1105,10 @@ def train(cfg: Any, run_dir: str | Path | None = None) -> dict[str, Any]:
     plain = _plain_cfg(cfg)
     algo, train_cfg = validate_config(plain)
     size, why = resolve_size(plain, single_run=_single_hydra_run())
-    if train_cfg.population == "auto":
+    if train_cfg.population == AUTO:
         print(why, flush=True)
     plain["train"]["population"] = size  # the run's saved config holds the number
-    if size > 1:  # several independent runs, the best validated one kept
+    if size > 1:  # several independent runs, one kept (population_rank)
         return train_population(plain, run_dir)
     out = _run_dir(run_dir)
     out.mkdir(parents=True, exist_ok=True)

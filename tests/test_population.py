@@ -1,4 +1,4 @@
-"""train.population: independent members side by side, the best validated one kept."""
+"""train.population: independent members side by side, the best ranked one kept."""
 
 from __future__ import annotations
 

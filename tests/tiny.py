@@ -17,7 +17,7 @@ TINY_AGENT = [
     "algo.num_threads=1",
     "env.max_steps=40",  # episodes end within 40 steps: several per env
     "train.population=1",  # one run in-process, whatever the project default (population tests)
-    # populations keep the best validated member: the ranking suite's evaluate.py protocols
+    # populations keep the best validated member; the ranking suite's evaluate.py protocols
     # take ~16 s per tiny member (test_population.py runs it once)
     "train.population_rank=validation",
 ]
