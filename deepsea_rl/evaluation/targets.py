@@ -75,11 +75,15 @@ TARGET_PROTOCOLS: tuple[str, ...] = ("straight", "s_path", "s_tight", "obstacles
 
 
 def target_rows(metrics: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """Per target: ``label``, ``value``, ``target`` (``">= 0.96"``) and ``met``."""
+    """Per target: ``label``, ``value`` (``None`` where metrics.json has none), ``target``
+    (``">= 0.96"``) and ``met``."""
     rows = []
     for t in TARGETS:
         v = t.read(metrics)
-        rows.append({"label": t.label, "value": v, "target": f"{t.op} {t.value}", "met": t.met(v)})
+        value = None if math.isnan(v) else v
+        rows.append(
+            {"label": t.label, "value": value, "target": f"{t.op} {t.value}", "met": t.met(v)}
+        )
     return rows
 
 
