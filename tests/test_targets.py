@@ -58,3 +58,17 @@ def test_a_missing_value_is_not_met_and_a_missing_key_is_named() -> None:
     del m["multidir"]
     with pytest.raises(KeyError, match="multidir.completion_rate.average"):
         targets_met(m)
+
+
+def test_report_md_lists_the_targets_when_every_target_protocol_ran() -> None:
+    """report.md gets an "Acceptance targets" table with the count; without multidir, none."""
+    from deepsea_rl.evaluation.report import render_report
+
+    m = _at_the_targets()
+    m["straight"]["average_speed"] = 0.7
+    m["multidir"].update(collision_rate={"average": 0.01}, timeout_rate={"average": 0.03})
+    text = render_report({"meta": {"policy": {"name": "x"}}, **m})
+    assert "## Acceptance targets" in text and "**8 of 9 met**" in text
+    assert "| straight speed (m/s) | 0.700 | >= 0.78 | **no** |" in text
+    del m["multidir"]
+    assert "## Acceptance targets" not in render_report({"meta": {"policy": {"name": "x"}}, **m})

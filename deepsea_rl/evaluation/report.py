@@ -477,6 +477,7 @@ def render_report(metrics: Mapping[str, Any], figures: Sequence[str] = ()) -> st
     """``report.md`` text from a ``metrics.json`` dict and figure paths relative to the report."""
     meta = metrics.get("meta", {})
     out = ["# Evaluation report", "", *_meta_lines(meta), ""]
+    out += _targets(metrics)
     out += _paper_sections(metrics, _policy_label(meta))
     out += ["## Beyond the paper", "", _beyond(metrics), ""]
     out.append(
@@ -495,6 +496,32 @@ def render_report(metrics: Mapping[str, Any], figures: Sequence[str] = ()) -> st
         out += [f"![{Path(f).stem}]({f})" for f in figures]
         out.append("")
     return "\n".join(out)
+
+
+def _targets(metrics: Mapping[str, Any]) -> list[str]:
+    """The acceptance-target section (``evaluation.targets``), or nothing when a protocol of
+    the targets was not run."""
+    from deepsea_rl.evaluation.targets import TARGET_PROTOCOLS, target_rows
+
+    if not all(isinstance(metrics.get(p), Mapping) for p in TARGET_PROTOCOLS):
+        return []
+    rows = target_rows(metrics)
+    table = [
+        [r["label"], "–" if r["value"] is None else f"{r['value']:.3f}", r["target"],
+         "yes" if r["met"] else "**no**"]
+        for r in rows
+    ]  # fmt: skip
+    met = sum(r["met"] for r in rows)
+    return [
+        "## Acceptance targets",
+        "",
+        f"**{met} of {len(rows)} met** (the project's bar, `deepsea_rl/evaluation/targets.py`: "
+        "at least the classical baseline on every row and the paper's DTE row beaten; defined "
+        "on the test set, seed 0, 500 trials).",
+        "",
+        markdown_table(["row", "value", "target", "met"], table),
+        "",
+    ]
 
 
 def _spacing(metrics: Mapping[str, Any]) -> str:
