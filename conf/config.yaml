@@ -67,7 +67,7 @@ train:
   population_jobs: null  # members at once (null: one per CPU core, at most population)
   # which member to keep: targets = most of the nine acceptance targets
   # (deepsea_rl/evaluation/targets.py) met by its best.pt on evaluate.py's protocols at
-  # population_rank_seed (not the test seed 0), ties to the validation score (25-31 s per member
+  # population_rank_seed (not the test seed 0), ties to the validation score (25-53 s per member
   # at 500 trials); validation = the highest validation score. 17 runs: Spearman with the test
   # set's targets met 0.84 (targets) vs 0.46 (validation) (docs/experiments.md, "Ranking the
   # members on a held-out suite")

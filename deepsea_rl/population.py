@@ -28,7 +28,7 @@ Why (docs/experiments.md, "Two learners, the better validated one kept" and "Ran
 members on a held-out suite"): the default run's test results vary more between seeds than
 between most settings tried, and a second learner costs only the core that a one-learner run
 leaves idle. The validation score ranks runs by targets met with Spearman 0.46 over 17 runs;
-the ranking suite (25-31 s per member) with 0.84.
+the ranking suite (25-53 s per member) with 0.84.
 
 ``python train.py resume=<run dir> <same overrides>`` resumes every member in its own
 ``members/<i>/`` (``auto`` takes the directory's member count) and chooses again.
@@ -574,7 +574,7 @@ def train_population(cfg: Any, run_dir: str | Path | None = None) -> dict[str, A
     if rank[0] == "targets":
         print(
             f"population: ranking the members' best.pt on evaluate.py's protocols (seed "
-            f"{rank[2]}, {rank[1]} trials; ~30 s each at 500 trials)",
+            f"{rank[2]}, {rank[1]} trials; under a minute each at 500 trials)",
             flush=True,
         )
     record = select_member(out, rule=rank[0], trials=rank[1], seed=rank[2])
