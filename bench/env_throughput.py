@@ -193,14 +193,19 @@ def make_env_stepper(num_envs: int, mode: str, warmup: float, stagger: bool) -> 
     """A warmed-up ``step()`` (one ``step_and_maybe_reset`` on random actions) and its facts.
 
     ``mode``: 'eager', 'compiled' (``MiningEnv``'s own compiled step) or 'torchrl-compile'
-    (TorchRL's ``compile=True`` env argument: ``torch.compile`` of ``step_and_maybe_reset``).
+    (TorchRL's ``compile=True`` env argument: ``torch.compile`` of ``step_and_maybe_reset``);
+    '<mode> torchrl-reset': the same with ``MiningEnv(fast_autoreset=False)`` (TorchRL's
+    full-batch reset and ``where`` merge instead of the env's by-row auto-reset).
     """
     gen = torch.Generator().manual_seed(1234 + num_envs)
+    base, _, reset = mode.partition(" ")
     kwargs = {
         "eager": {},
         "compiled": compile_kwargs() or {},
         "torchrl-compile": {"compile": True},
-    }[mode]
+    }[base]
+    if reset == "torchrl-reset":
+        kwargs = {**kwargs, "fast_autoreset": False}
     start = time.perf_counter()
     env = MiningEnv(EnvConfig(scenario=SCENARIO, num_envs=num_envs), seed=0, **kwargs)
     td = env.reset()
@@ -217,7 +222,7 @@ def make_env_stepper(num_envs: int, mode: str, warmup: float, stagger: bool) -> 
         out, state["td"] = env.step_and_maybe_reset(td)
         state["done"] += out.get(("next", "done")).sum()
 
-    first = warm_up(step, warmup, min_calls=3 if mode == "eager" else 20)
+    first = warm_up(step, warmup, min_calls=3 if base == "eager" else 20)
     state["i"] = 0
     state["done"].zero_()
     facts = {
@@ -346,7 +351,7 @@ def print_table(rows: list[dict], ref: dict) -> None:
         "phys %: share of the env step time spent in physics (same mode)"
     )
     header = (
-        f"{'num_envs':>8}  {'mode':<17} {'steps/s':>12} {'x ref':>9} {'calls/s':>10} "
+        f"{'num_envs':>8}  {'mode':<30} {'steps/s':>12} {'x ref':>9} {'calls/s':>10} "
         f"{'phys %':>7} {'1st call s':>10}"
     )
     print(header)
@@ -354,7 +359,7 @@ def print_table(rows: list[dict], ref: dict) -> None:
     for r in rows:
         share = f"{100 * r['physics_share']:.0f}%" if r.get("physics_share") is not None else ""
         print(
-            f"{r['num_envs']:>8}  {r['mode']:<17} {fmt_rate(r['steps_per_s']):>12} "
+            f"{r['num_envs']:>8}  {r['mode']:<30} {fmt_rate(r['steps_per_s']):>12} "
             f"{r['ratio_vs_reference']:>9.2f} {r['batched_calls_per_s']:>10.1f} {share:>7} "
             f"{r['first_call_s']:>10.2f}"
         )
@@ -376,6 +381,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--torchrl-compile",
         action="store_true",
         help="also time MiningEnv(compile=True): TorchRL's torch.compile of step_and_maybe_reset",
+    )
+    p.add_argument(
+        "--torchrl-reset",
+        action="store_true",
+        help="also time each env mode with MiningEnv(fast_autoreset=False): TorchRL's own "
+        "full-batch auto-reset",
     )
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument("--no-physics", action="store_true", help="skip the physics-only rows")
@@ -411,6 +422,11 @@ def select_modes(args: argparse.Namespace) -> tuple[list[str], list[str], list[s
         notes.append("MiningEnv has no compile_step flag: 'env compiled' skipped")
     if args.torchrl_compile:
         env_modes.append("torchrl-compile")
+    if args.torchrl_reset:
+        if "fast_autoreset" not in inspect.signature(MiningEnv.__init__).parameters:
+            notes.append("MiningEnv has no fast_autoreset flag: '--torchrl-reset' skipped")
+        else:
+            env_modes += [f"{m} torchrl-reset" for m in list(env_modes)]
     return modes, env_modes, notes
 
 
@@ -451,6 +467,11 @@ def bench_size(
     if "eager" in measured and "compiled" in measured:
         ratio = measured["compiled"]["steps_per_s"] / measured["eager"]["steps_per_s"]
         print(f"  n={n} compiled / eager (interleaved windows): {ratio:.2f}", file=sys.stderr)
+    for mode in measured:
+        slow = measured.get(f"{mode} torchrl-reset")
+        if slow is not None:
+            ratio = measured[mode]["steps_per_s"] / slow["steps_per_s"]
+            print(f"  n={n} {mode}: by-row / TorchRL auto-reset: {ratio:.2f}", file=sys.stderr)
     for mode in [] if args.no_physics else modes:
         r = bench_physics(
             n, physics_fns[mode], args.seconds, args.repeats, args.warmup, mode == "compiled"
@@ -459,8 +480,10 @@ def bench_size(
         print(f"  n={n} physics {mode}: {fmt_rate(r['steps_per_s'])} steps/s", file=sys.stderr)
     rows = []
     for mode, r in env_rows.items():
-        r["compiled"] = mode != "eager"
-        phys = phys_rows.get(mode)
+        base = mode.partition(" ")[0]
+        r["compiled"] = base != "eager"
+        r["fast_autoreset"] = not mode.endswith("torchrl-reset")
+        phys = phys_rows.get(base)
         r["physics_share"] = r["steps_per_s"] / phys["steps_per_s"] if phys else None
         rows.append(r)
     for mode, r in phys_rows.items():

@@ -345,6 +345,10 @@ class MiningEnv(EnvBase):
             fused kernels), not bit for bit. Distinct from TorchRL's own ``compile=`` env
             argument, which compiles the whole ``EnvBase.step``.
         compile_after: eager steps before ``compile_step="auto"`` compiles.
+        fast_autoreset: ``step_and_maybe_reset`` (collectors, ``rollout``) resets the finished
+            rows by row instead of through TorchRL's full-batch reset and ``where`` merge:
+            the same draws and values bit for bit, faster at large batches. ``False``:
+            TorchRL's path.
     """
 
     _batch_locked = True
@@ -358,6 +362,7 @@ class MiningEnv(EnvBase):
         fixed_layout: Layout | None = None,
         compile_step: bool | str = False,
         compile_after: int = 1000,
+        fast_autoreset: bool = True,
     ) -> None:
         if compile_step not in (True, False, "auto"):
             raise ValueError(f"compile_step must be True, False or 'auto', got {compile_step!r}")
@@ -386,6 +391,10 @@ class MiningEnv(EnvBase):
         self._transition: Callable[..., tuple] = transition
         self.compile_step = compile_step
         self.compile_after = int(compile_after)
+        if not isinstance(fast_autoreset, bool):
+            raise ValueError(f"fast_autoreset must be True or False, got {fast_autoreset!r}")
+        self.fast_autoreset = fast_autoreset
+        self._written_keys: frozenset | None = None
         #: Seconds of the first compiled step (the compilation), None until it ran.
         self.compile_seconds: float | None = None
         self._eager_calls = 0
@@ -613,7 +622,9 @@ class MiningEnv(EnvBase):
             "obstacle_distance": col(d_ro),
             "step_count": col(self._steps),
             "waypoint_index": col(self._waypoint),
-            "scenario": col(self._layout.kind),
+            # a copy: a reset later writes the layout in place (a collector stacks its steps
+            # at the end of the batch, so a view would show the next episode's kind)
+            "scenario": col(self._layout.kind).clone(),
             K.TERMINAL: col(terminal),
             "reward_terms": TensorDict({k: col(terms[k]) for k in REWARD_TERMS}, self.batch_size),
             "events": TensorDict({k: col(events[k]) for k in EVENTS}, self.batch_size),
@@ -743,6 +754,53 @@ class MiningEnv(EnvBase):
             put(obs, self._observation),
         )
 
+    def _begin_episodes(self, mask: torch.Tensor, count: int) -> torch.Tensor | None:
+        """Start new episodes in the ``count`` rows of ``mask`` [n] (count > 0): layouts,
+        random resistance, robots at rest at the start pose, observations.
+
+        The random stream is drawn in one fixed order (layouts for ``count`` rows, then a
+        full-batch resistance draw, then full-batch sensor noise), whichever rows reset.
+        Returns the reset rows' indices for a partial reset, ``None`` when every row resets.
+        """
+        if self._fixed_layout is not None:
+            new = self._fixed_layout[mask]
+        else:
+            new = sample_layouts(
+                self.config.scenario,
+                count,
+                self._generator,
+                self.config.scenarios,
+                self.config.robot,
+                self.config.max_steps,
+                self.device,
+            )
+        self._layout[mask] = new
+        f_rand = torch.rand(self.batch_size[0], generator=self._generator, device=self.device)
+        f_rand = f_rand * self.config.soil.random_resistance_max
+        self._f_rand = torch.where(mask, f_rand, self._f_rand)
+        start = self._layout.start
+        m4 = mask.unsqueeze(-1)
+        r = self._robot
+        self._robot = RobotState(
+            torch.where(mask, start[:, 0], r.x),
+            torch.where(mask, start[:, 1], r.y),
+            torch.where(mask, start[:, 2], r.heading),
+            torch.where(mask, 0.0, r.speed),
+            torch.where(mask, 0.0, r.yaw_rate),
+            torch.where(m4, 0.0, r.wheel_speed),
+            torch.where(m4, 0.0, r.slip),
+        )
+        self._steps = torch.where(mask, 0, self._steps)
+        self._waypoint = torch.where(mask, 0, self._waypoint)
+        if count == self.batch_size[0]:
+            self._observation = torch.where(m4, self._observe_at_rest(), self._observation)
+            return None
+        # a partial reset: observe only the new episodes (same noise stream)
+        rows = mask.nonzero().squeeze(1)
+        obs = self._observe_at_rest(rows)
+        self._observation = self._observation.index_copy(0, rows, obs)
+        return rows
+
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         self._active = None
         n = self.batch_size[0]
@@ -754,42 +812,7 @@ class MiningEnv(EnvBase):
         )
         count = int(mask.sum())
         if count:
-            if self._fixed_layout is not None:
-                new = self._fixed_layout[mask]
-            else:
-                new = sample_layouts(
-                    self.config.scenario,
-                    count,
-                    self._generator,
-                    self.config.scenarios,
-                    self.config.robot,
-                    self.config.max_steps,
-                    self.device,
-                )
-            self._layout[mask] = new
-            f_rand = torch.rand(n, generator=self._generator, device=self.device)
-            f_rand = f_rand * self.config.soil.random_resistance_max
-            self._f_rand = torch.where(mask, f_rand, self._f_rand)
-            start = self._layout.start
-            m4 = mask.unsqueeze(-1)
-            r = self._robot
-            self._robot = RobotState(
-                torch.where(mask, start[:, 0], r.x),
-                torch.where(mask, start[:, 1], r.y),
-                torch.where(mask, start[:, 2], r.heading),
-                torch.where(mask, 0.0, r.speed),
-                torch.where(mask, 0.0, r.yaw_rate),
-                torch.where(m4, 0.0, r.wheel_speed),
-                torch.where(m4, 0.0, r.slip),
-            )
-            self._steps = torch.where(mask, 0, self._steps)
-            self._waypoint = torch.where(mask, 0, self._waypoint)
-            if count == n:
-                self._observation = torch.where(m4, self._observe_at_rest(), self._observation)
-            else:  # a partial auto-reset: observe only the new episodes (same noise stream)
-                rows = mask.nonzero().squeeze(1)
-                obs = self._observe_at_rest(rows)
-                self._observation = self._observation.index_copy(0, rows, obs)
+            self._begin_episodes(mask, count)
         robot = self._robot
         d_rt, _, d_ro = self._true_geometry(robot)
         zeros = torch.zeros(n, device=self.device)
@@ -809,6 +832,88 @@ class MiningEnv(EnvBase):
             batch_size=self.batch_size,
             device=self.device,
         )
+
+    # ------------------------------------------------------------------ in-place auto-reset
+    def _step_and_maybe_reset(
+        self, tensordict: TensorDictBase
+    ) -> tuple[TensorDictBase, TensorDictBase]:
+        """TorchRL's ``step_and_maybe_reset`` with the partial auto-reset done by row.
+
+        TorchRL's own path builds a full-batch reset TensorDict (true geometry and info of
+        every row) and merges it with ``where`` over every key. Here only the finished rows
+        are reset and written (:meth:`_autoreset`): the same random draws in the same order
+        and the same values as TorchRL's path, bit for bit (``tests/test_env.py``), in a
+        fraction of the time at large batches (``bench/env_throughput.py --autoreset``).
+        ``fast_autoreset=False`` (or any post-step-MDP hook) keeps TorchRL's path.
+        """
+        if not self.fast_autoreset or self._post_step_mdp_hooks is not None:
+            return super()._step_and_maybe_reset(tensordict)
+        if tensordict.device != self.device:
+            tensordict = tensordict.to(self.device)
+        tensordict = self.step(tensordict)
+        root = self._step_mdp(tensordict)
+        done = root.get(K.DONE).reshape(self.batch_size[0])
+        if done.any():  # one host read per step, as TorchRL's maybe_reset
+            root = self._autoreset(root, done)
+        return tensordict, root
+
+    def _autoreset(self, root: TensorDictBase, mask: torch.Tensor) -> TensorDictBase:
+        """``root`` with the rows of ``mask`` replaced by new episodes, out of place.
+
+        Equal to TorchRL's ``reset(root, select_reset_only=True)`` merge: a reset row gets
+        the reset's value of every key it writes, and the other rows keep theirs. Keys the
+        reset does not write (the action, a collector's own) are zeroed in the reset rows of a
+        partial reset (TorchRL's ``where(..., pad=0)``) and kept when every row resets
+        (TorchRL's plain ``update``).
+        """
+        self._active = None
+        count = int(mask.sum())
+        rows = self._begin_episodes(mask, count)
+        keep_unwritten = rows is None
+        if rows is None:
+            rows = self._rows
+        robot = RobotState(*(f.index_select(0, rows) for f in self._robot))
+        lay = self._layout
+        target = lay.waypoints[:, 0].index_select(0, rows)
+        d_rt, _, d_ro = true_geometry(
+            robot,
+            target,
+            lay.obstacles.index_select(0, rows),
+            lay.obstacle_mask.index_select(0, rows),
+            self._constants.detection_radius,
+        )
+        col = lambda t: t.unsqueeze(-1)  # noqa: E731
+        new = {
+            ("observation",): self._observation.index_select(0, rows),
+            ("pose",): torch.stack((robot.x, robot.y, robot.heading), dim=-1),
+            ("target",): target,
+            ("target_distance",): col(d_rt),
+            ("obstacle_distance",): col(d_ro),
+            ("scenario",): col(lay.kind.index_select(0, rows)),
+        }  # every other key the reset writes is zero there (at rest, step 0, no event)
+        written = self._reset_keys_written()
+
+        def merge(td: TensorDictBase, prefix: tuple) -> TensorDictBase:
+            out = td.empty()
+            for key, value in td.items():
+                path = (*prefix, key)
+                if isinstance(value, TensorDictBase):
+                    value = merge(value, path)
+                elif path in new:
+                    value = value.index_copy(0, rows, new[path].to(value.dtype))
+                elif path in written or not keep_unwritten:
+                    value = value.index_fill(0, rows, 0)
+                out._set_str(key, value, validated=True, inplace=False)
+            return out
+
+        return merge(root, ())
+
+    def _reset_keys_written(self) -> frozenset:
+        """The leaf keys (as tuples) of what :meth:`_reset` returns: observations and done flags."""
+        if self._written_keys is None:
+            keys = (*self.observation_spec.keys(True, True), *self.done_spec.keys(True, True))
+            self._written_keys = frozenset(k if isinstance(k, tuple) else (k,) for k in keys)
+        return self._written_keys
 
 
 def make_env(
