@@ -408,16 +408,23 @@ def check_rank_settings(rule: Any, trials: Any, seed: Any) -> None:
         )
 
 
+def _saved_member_config(member_dir: Path) -> dict[str, Any]:
+    """A member's ``member_config.json``, or ``{}`` when it is missing or unreadable."""
+    try:
+        cfg = json.loads((member_dir / MEMBER_CONFIG).read_text())
+    except (OSError, ValueError):
+        return {}
+    return cfg if isinstance(cfg, dict) else {}
+
+
 def _rank_settings(member_dirs: list[Path]) -> tuple[str, int, int]:
     """The ranking settings saved in member 0's config (the defaults for older runs)."""
     from deepsea_rl.train_config import TrainConfig
 
     defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
-    train: dict[str, Any] = {}
-    try:
-        train = json.loads((member_dirs[0] / MEMBER_CONFIG).read_text()).get("train") or {}
-    except (OSError, ValueError, AttributeError):
-        pass
+    train = _saved_member_config(member_dirs[0]).get("train")
+    if not isinstance(train, dict):
+        train = {}
     keys = ("population_rank", "population_rank_trials", "population_rank_seed")
     rule, trials, seed = (train.get(k, defaults[k]) for k in keys)
     return rule, trials, seed
@@ -455,11 +462,7 @@ def select_member(
     rows = []
     for d in member_dirs:
         s = _member_summary(d) or {}
-        cfg = {}
-        try:
-            cfg = json.loads((d / MEMBER_CONFIG).read_text())
-        except (OSError, ValueError):
-            pass
+        cfg = _saved_member_config(d)
         rows.append(
             {
                 "index": int(d.name),
