@@ -19,6 +19,8 @@ targets; and, for the pairs (s, s + 1000) present and for every 2-subset of the 
 independent: each run is in several), the mean test targets of the member each rule keeps:
 ``validation`` (highest score, ties to member 0) and ``suite`` (most suite targets, ties to the
 score). With several suites, ``merged`` ranks by the targets met by the suites' mean values.
+``--sizes 1 2 3 4`` also tables every k-subset for each population size k (the share of
+populations whose kept member meets all nine).
 """
 
 from __future__ import annotations
@@ -67,7 +69,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("dirs", nargs="+", type=Path)
     ap.add_argument("--suite", action="append", type=Path, required=True)
+    ap.add_argument(
+        "--sizes",
+        type=int,
+        nargs="+",
+        default=[],
+        help="also table every k-subset of the runs for these population sizes k",
+    )
     args = ap.parse_args()
+    if any(k < 1 or k > len(args.dirs) for k in args.sizes):
+        ap.error(f"--sizes must lie in 1..{len(args.dirs)} (the number of runs), got {args.sizes}")
     runs = [_load(d, args.suite) for d in args.dirs]
     rules = _rules(len(args.suite))
     names = " | ".join(f"suite {i + 1}" for i in range(len(args.suite)))
@@ -109,6 +120,28 @@ def main() -> None:
     for a, b in pairs:
         picks = ", ".join(f"{n}: {max((a, b), key=k)['seed']}" for n, k in rules.items())
         print(f"- pair ({a['seed']}, {b['seed']}): test targets {a['test']} / {b['test']}; {picks}")
+    if args.sizes:
+        _by_size(runs, args.sizes, rules)
+
+
+def _by_size(runs: list[dict], sizes: list[int], rules: dict) -> None:
+    """Population size k: the mean test targets each rule keeps over every k-subset of the
+    runs, and the share of subsets whose kept member meets all nine."""
+    print()
+    print("| learners k | k-subsets | best member | " + " | ".join(rules) + " |")
+    print("|---" * (3 + len(rules)) + "|")
+    for k in sizes:
+        group = list(itertools.combinations(runs, k))
+        best = [max(r["test"] for r in sub) for sub in group]
+        cells = [_share(best)]
+        for key in rules.values():
+            cells.append(_share([max(sub, key=key)["test"] for sub in group]))
+        print(f"| {k} | {len(group)} | " + " | ".join(cells) + " |")
+
+
+def _share(kept: list[int]) -> str:
+    nine = sum(k == len(TARGETS) for k in kept)
+    return f"{sum(kept) / len(kept):.2f} ({100 * nine / len(kept):.0f} % all nine)"
 
 
 if __name__ == "__main__":
