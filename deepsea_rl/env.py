@@ -833,7 +833,7 @@ class MiningEnv(EnvBase):
             device=self.device,
         )
 
-    # ------------------------------------------------------------------ in-place auto-reset
+    # ------------------------------------------------------------------ auto-reset by row
     def _step_and_maybe_reset(
         self, tensordict: TensorDictBase
     ) -> tuple[TensorDictBase, TensorDictBase]:
@@ -842,8 +842,8 @@ class MiningEnv(EnvBase):
         TorchRL's own path builds a full-batch reset TensorDict (true geometry and info of
         every row) and merges it with ``where`` over every key. Here only the finished rows
         are reset and written (:meth:`_autoreset`): the same random draws in the same order
-        and the same values as TorchRL's path, bit for bit (``tests/test_env.py``), in a
-        fraction of the time at large batches (``bench/env_throughput.py --autoreset``).
+        and the same values as TorchRL's path, bit for bit (``tests/test_env_autoreset.py``),
+        faster at large batches (``bench/env_throughput.py --torchrl-reset`` times both).
         ``fast_autoreset=False`` (or any post-step-MDP hook) keeps TorchRL's path.
         """
         if not self.fast_autoreset or self._post_step_mdp_hooks is not None:
