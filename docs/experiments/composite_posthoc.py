@@ -18,15 +18,12 @@ import argparse
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
+from deploy_variant_posthoc import evaluate_on_test_set
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from deepsea_rl.evaluation.run import run_evaluation
 from deepsea_rl.policies import load_policy
 from deepsea_rl.td3_parts import no_obstacle_detected
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 class DetectionSwitch(nn.Module):
@@ -56,19 +53,7 @@ def main() -> None:
     other = load_policy({"name": "checkpoint", "path": str(args.path_checkpoint)})
     inner = inner_module(policy)
     inner.module = DetectionSwitch(inner.module, inner_module(other).module)
-    cfg = OmegaConf.to_container(OmegaConf.load(ROOT / "conf" / "evaluate.yaml"), resolve=False)
-    for key in ("defaults", "hydra"):
-        cfg.pop(key, None)
-    cfg.update(
-        checkpoint=str(args.obstacle_checkpoint),
-        trials=500,
-        seed=0,
-        progress=False,
-        figures=False,
-        save_rollouts=False,
-    )
-    run_evaluation(cfg, args.out, policy=policy)
-    print(f"{args.out}: done")
+    evaluate_on_test_set(policy, args.obstacle_checkpoint, args.out)
 
 
 if __name__ == "__main__":

@@ -116,6 +116,24 @@ class ThrottleUp(nn.Module):
         return torch.where(no_obstacle_detected(x), up, a)
 
 
+def evaluate_on_test_set(policy: nn.Module, checkpoint: Path, out: Path) -> None:
+    """Every ``evaluate.py`` protocol on ``policy`` (500 trials, seed 0, no figures or
+    rollouts) into ``out``; ``checkpoint`` is the file the policy came from (for the report)."""
+    cfg = OmegaConf.to_container(OmegaConf.load(ROOT / "conf" / "evaluate.yaml"), resolve=False)
+    for key in ("defaults", "hydra"):
+        cfg.pop(key, None)
+    cfg.update(
+        checkpoint=str(checkpoint),
+        trials=500,
+        seed=0,
+        progress=False,
+        figures=False,
+        save_rollouts=False,
+    )
+    run_evaluation(cfg, out, policy=policy)
+    print(f"{out}: done")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument(
@@ -148,19 +166,7 @@ def main() -> None:
         if not (isinstance(seq, nn.Sequential) and isinstance(seq[0], ObstacleFreeMirror)):
             raise SystemExit(f"{args.checkpoint}: bend needs an actor deployed as obstacle_free")
         seq[0] = BendGate(seq[0], *args.bearing)
-    cfg = OmegaConf.to_container(OmegaConf.load(ROOT / "conf" / "evaluate.yaml"), resolve=False)
-    for key in ("defaults", "hydra"):
-        cfg.pop(key, None)
-    cfg.update(
-        checkpoint=str(args.checkpoint),
-        trials=500,
-        seed=0,
-        progress=False,
-        figures=False,
-        save_rollouts=False,
-    )
-    run_evaluation(cfg, args.out, policy=policy)
-    print(f"{args.out}: done")
+    evaluate_on_test_set(policy, args.checkpoint, args.out)
 
 
 if __name__ == "__main__":
