@@ -38,6 +38,12 @@ def groups_met(metrics: dict) -> tuple[bool, bool]:
     return all(obstacle), all(path)
 
 
+def pair_outcome(a: tuple[bool, bool], b: tuple[bool, bool]) -> tuple[bool, bool]:
+    """``(a composite could meet all nine, a member already does)`` for two runs' groups."""
+    (oa, pa), (ob, pb) = a, b
+    return (oa or ob) and (pa or pb), (oa and pa) or (ob and pb)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("dirs", nargs="+", type=Path)
@@ -57,16 +63,15 @@ def main() -> None:
     gain = 0
     for s in pairs:
         (oa, pa), (ob, pb) = runs[s], runs[s + 1000]
-        could = (oa or ob) and (pa or pb)
-        single = (oa and pa) or (ob and pb)
+        could, single = pair_outcome(runs[s], runs[s + 1000])
         gain += could and not single
         yn = lambda v: "yes" if v else "no"  # noqa: E731
         print(f"| {s} | {yn(oa)} / {yn(pa)} | {yn(ob)} / {yn(pb)} | {yn(could)} | {yn(single)} |")
     print(f"\n{gain} of {len(pairs)} pairs: a composite could meet all nine, no member does")
     if args.all_pairs:
-        every = list(itertools.combinations(runs.values(), 2))
-        single = sum((oa and pa) or (ob and pb) for (oa, pa), (ob, pb) in every)
-        could = sum((oa or ob) and (pa or pb) for (oa, pa), (ob, pb) in every)
+        every = [pair_outcome(a, b) for a, b in itertools.combinations(runs.values(), 2)]
+        could = sum(c for c, _ in every)
+        single = sum(m for _, m in every)
         print(
             f"every 2-subset of the {len(runs)} runs ({len(every)}): a member meets all nine in "
             f"{single} ({single / len(every):.0%}), a composite could in {could} "

@@ -18,8 +18,7 @@ import argparse
 from pathlib import Path
 
 import torch
-from deploy_variant_posthoc import evaluate_on_test_set
-from tensordict.nn import TensorDictModule
+from deploy_variant_posthoc import evaluate_on_test_set, inner_module
 from torch import nn
 
 from deepsea_rl.policies import load_policy
@@ -35,11 +34,6 @@ class DetectionSwitch(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.where(no_obstacle_detected(x), self.path_net(x), self.obstacle_net(x))
-
-
-def inner_module(policy: nn.Module) -> TensorDictModule:
-    """The policy's ``TensorDictModule`` (the deployed actor network)."""
-    return next(m for m in policy.modules() if isinstance(m, TensorDictModule))
 
 
 def main() -> None:

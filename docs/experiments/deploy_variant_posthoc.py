@@ -116,6 +116,11 @@ class ThrottleUp(nn.Module):
         return torch.where(no_obstacle_detected(x), up, a)
 
 
+def inner_module(policy: nn.Module) -> TensorDictModule:
+    """The policy's ``TensorDictModule`` (the deployed actor network)."""
+    return next(m for m in policy.modules() if isinstance(m, TensorDictModule))
+
+
 def evaluate_on_test_set(policy: nn.Module, checkpoint: Path, out: Path) -> None:
     """Every ``evaluate.py`` protocol on ``policy`` (500 trials, seed 0, no figures or
     rollouts) into ``out``; ``checkpoint`` is the file the policy came from (for the report)."""
@@ -153,7 +158,7 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     policy = load_policy({"name": "checkpoint", "path": str(args.checkpoint)})
-    inner = next(m for m in policy.modules() if isinstance(m, TensorDictModule))
+    inner = inner_module(policy)
     if args.variant == "swap":
         inner.module = TrackSwapMean(inner.module)
     elif args.variant == "throttle_mean_gated":  # the balanced mode's transform
