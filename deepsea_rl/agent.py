@@ -537,9 +537,12 @@ def _td3_update(
     """Critic step, then (if ``update_actor``) actor step + Polyak target update.
 
     Returns detached ``(loss_qvalue, loss_actor, q_value, target_value)``; ``loss_actor`` is 0
-    when the actor was not updated.
+    when the actor was not updated. A prioritized batch (with ``priority_weight``, which
+    ``TD3Loss`` reads) gets its rows' new priorities ``td_error = max_i |Q_i − y|`` written to it.
     """
     loss_qvalue, meta = loss.value_loss(batch)
+    if "priority_weight" in batch.keys():
+        batch.set("td_error", meta["td_error"].detach().max(0)[0].sqrt())
     critic_optimizer.zero_grad(set_to_none=True)
     loss_qvalue.backward()
     critic_optimizer.step()

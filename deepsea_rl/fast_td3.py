@@ -34,9 +34,11 @@ Supported networks: (nested) ``nn.Sequential`` stacks of ``Linear``, ``LayerNorm
 :class:`~deepsea_rl.td3_parts.MirrorOut`, :class:`~deepsea_rl.td3_parts.ObstacleFreeMirror` (what
 :func:`~deepsea_rl.agent.make_actor` / :func:`~deepsea_rl.agent.make_critics` build); the
 critic module must concatenate its inputs (TorchRL's ``MLP``). Anything else raises
-``ValueError`` at construction (use ``update_impl: torchrl``). Prioritised weights and loss
-masks are not supported (the uniform replay buffer has neither; a batch carrying them is
-refused).
+``ValueError`` at construction (use ``update_impl: torchrl``). Loss masks are not supported (a
+batch carrying one is refused). A batch with ``priority_weight`` (prioritized replay,
+``algo.per_alpha > 0``) gets TorchRL's weighted means ``Σ w·l / Σ w`` for both losses, as
+``TD3Loss`` reduces them, and ``__call__`` writes the new priorities
+``td_error = max_i |Q_i(s, a) − y|`` into it.
 """
 
 from __future__ import annotations
@@ -66,7 +68,7 @@ from deepsea_rl.td3_parts import (
 __all__ = ["FastTD3Update"]
 
 Op = tuple  # ("linear", w, b) | ("layer_norm", w, b, shape, eps) | ("relu",) | ("tanh", s, o)
-_REFUSED_KEYS = (("collector", "mask"), "shifted_valid", "priority_weight")
+_REFUSED_KEYS = (("collector", "mask"), "shifted_valid")
 
 
 def _leaf_ops(module: nn.Module, prefix: tuple[str, ...]) -> list[tuple]:
@@ -101,6 +103,13 @@ def _leaf_ops(module: nn.Module, prefix: tuple[str, ...]) -> list[tuple]:
     raise ValueError(
         f"FastTD3Update: unsupported layer {type(module).__name__} (use algo.update_impl=torchrl)"
     )
+
+
+def _weighted_mean(x: torch.Tensor, weight: torch.Tensor | None) -> torch.Tensor:
+    """``x.mean()``, or TorchRL's weighted mean ``(x · w).sum() / w.sum()`` (``_reduce``)."""
+    if weight is None:
+        return x.mean()
+    return (x * weight).sum() / weight.sum()
 
 
 def _plan(td_module: nn.Module, params: TensorDictBase) -> list[Op]:
@@ -257,6 +266,7 @@ class FastTD3Update:
                 dst.append(target.get(k).data)
         self.polyak_src, self.polyak_dst = src, dst
         self.polyak_weight = 1 - target_updater.eps
+        self.last_td_error: torch.Tensor | None = None
         self._checked = False
 
     # ------------------------------------------------------------------ pieces
@@ -268,8 +278,10 @@ class FastTD3Update:
         next_obs: torch.Tensor,
         terminal: torch.Tensor,
         steps: torch.Tensor | None,
+        weight: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(loss_qvalue, pred_value [n, B], target_value [B])`` as ``TD3Loss.value_loss``."""
+        """``(loss_qvalue, pred_value [n, B], target_value [B])`` as ``TD3Loss.value_loss``
+        (weighted by ``weight [B]`` when given)."""
         loss = self.loss
         noise = (torch.randn_like(act) * self.policy_noise).clamp(-self.noise_clip, self.noise_clip)
         with torch.no_grad():
@@ -289,13 +301,13 @@ class FastTD3Update:
         current = _run_stacked(self.critic_plan, torch.cat([obs, act], -1), self.num_critics)
         current = current.squeeze(-1)
         loss_q = distance_loss(current, target.expand_as(current), self.loss_function).sum(0)
-        return loss_q.mean(), current.detach(), target
+        return _weighted_mean(loss_q, weight), current.detach(), target
 
-    def actor_loss(self, obs: torch.Tensor) -> torch.Tensor:
-        """``-mean Q_1(s, π(s))`` with the critic's weights detached."""
+    def actor_loss(self, obs: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
+        """``-mean Q_1(s, π(s))`` with the critic's weights detached (weighted by ``weight``)."""
         action = _run(self.actor_plan, obs)
         q = _run_first(self.critic_plan, torch.cat([obs, action], -1)).squeeze(-1)
-        return (-q).mean()
+        return _weighted_mean(-q, weight)
 
     def step(
         self,
@@ -306,14 +318,22 @@ class FastTD3Update:
         terminal: torch.Tensor,
         steps: torch.Tensor | None,
         update_actor: bool,
+        weight: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """One TD3 update from tensors; returns detached ``(lq, la, q, target)`` means."""
-        loss_q, pred, target = self.critic_loss(obs, act, reward, next_obs, terminal, steps)
+        """One TD3 update from tensors; returns detached ``(lq, la, q, target)`` means.
+
+        With ``weight`` (importance weights ``[B]`` of a prioritized batch) both losses are
+        weighted means and :attr:`last_td_error` holds the rows' new priorities
+        ``max_i |Q_i(s, a) − y|`` (``[B]``, before this update's step).
+        """
+        loss_q, pred, target = self.critic_loss(obs, act, reward, next_obs, terminal, steps, weight)
+        if weight is not None:
+            self.last_td_error = (pred - target).pow(2).max(0)[0].sqrt()  # as TorchRL's td_error
         self.critic_optimizer.zero_grad(set_to_none=True)
         loss_q.backward()
         self.critic_optimizer.step()
         if update_actor:
-            loss_a = self.actor_loss(obs)
+            loss_a = self.actor_loss(obs, weight)
             self.actor_optimizer.zero_grad(set_to_none=True)
             loss_a.backward()
             self.actor_optimizer.step()
@@ -344,4 +364,8 @@ class FastTD3Update:
     def __call__(
         self, batch: TensorDictBase, update_actor: bool
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        return self.step(*self.unpack(batch), update_actor)
+        weight = batch.get("priority_weight", None)
+        out = self.step(*self.unpack(batch), update_actor, weight)
+        if weight is not None:
+            batch.set("td_error", self.last_td_error)
+        return out

@@ -30,7 +30,8 @@ from collections.abc import Sequence
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.data.replay_buffers.samplers import RandomSampler
+from torchrl.data.replay_buffers.samplers import RandomSampler, Sampler
+from torchrl.data.replay_buffers.storages import Storage
 from torchrl.envs.transforms import MultiStepTransform
 
 from deepsea_rl.keys import DONE, STEPS_TO_NEXT_OBS, TERMINAL
@@ -46,13 +47,17 @@ from deepsea_rl.train_config import MIRROR_SCOPES
 __all__ = [
     "TRAIN_KEYS",
     "DMSUTransform",
+    "PrioritySampler",
     "augment_by_symmetry",
     "compute_td_target",
     "make_nstep_transform",
     "make_replay_buffer",
     "nstep_targets_reference",
+    "is_prioritized",
     "sample_fields",
     "sampler_generator",
+    "set_priority_beta",
+    "update_priorities",
 ]
 
 #: Key that cuts n-step windows (the episode ended, for any reason); alias of ``keys.DONE``.
@@ -140,8 +145,16 @@ def make_replay_buffer(
     num_envs: int,
     device: str | torch.device = "cpu",
     seed: int | None = None,
+    per_alpha: float = 0.0,
+    per_beta: float = 0.4,
 ) -> TensorDictReplayBuffer:
-    """Uniform replay buffer whose ``extend`` takes ``[num_envs, T]`` collector batches.
+    """Replay buffer whose ``extend`` takes ``[num_envs, T]`` collector batches.
+
+    Uniform (Table 4) when ``per_alpha == 0``; otherwise prioritized (:class:`PrioritySampler`,
+    Schaul et al. 2016): a stored transition is drawn with probability ``∝ (p + 1e-8)^per_alpha``
+    of its priority ``p`` (new ones get the largest priority seen so far) and its sample carries
+    ``priority_weight = (P_i / P_min)^-per_beta`` (:func:`update_priorities`,
+    :func:`set_priority_beta`).
 
     Storage holds ``capacity`` single transitions (already n-step aggregated). ``nstep = 1``
     stores plain one-step transitions with ``steps_to_next_obs = 1``. Each env's last
@@ -154,13 +167,18 @@ def make_replay_buffer(
             f"capacity, batch_size and num_envs must be >= 1, got {capacity}, {batch_size}, "
             f"{num_envs}"
         )
+    if not 0.0 <= per_alpha <= 1.0 or not 0.0 <= per_beta <= 1.0:
+        raise ValueError(f"per_alpha and per_beta must be in [0, 1], got {per_alpha}, {per_beta}")
     generator = None
     if seed is not None:
         generator = torch.Generator()
         generator.manual_seed(seed)
+    sampler: Sampler = RandomSampler()
+    if per_alpha > 0:
+        sampler = PrioritySampler(capacity, per_alpha, per_beta, device=device)
     return TensorDictReplayBuffer(
         storage=LazyTensorStorage(capacity, device=device),
-        sampler=RandomSampler(),
+        sampler=sampler,
         batch_size=batch_size,
         transform=make_nstep_transform(nstep, gamma, num_envs),
         generator=generator,
@@ -178,6 +196,132 @@ def sampler_generator(rb: TensorDictReplayBuffer) -> torch.Generator | None:
     return getattr(rb, "_rng", None)
 
 
+class PrioritySampler(Sampler):
+    """Prioritized experience replay (Schaul et al. 2016) over a 1-D storage, in plain torch.
+
+    The semantics of TorchRL's :class:`~torchrl.data.replay_buffers.PrioritizedSampler`:
+    ``update_priority(index, p)`` stores ``(p + eps)^alpha``; a new transition gets the largest
+    priority seen so far; ``sample`` draws indices with probability ``P_i ∝`` the stored values
+    and returns ``{"priority_weight": (P_i / P_min)^-beta}`` (1 for the least likely row).
+    TorchRL's sampler keeps its sum trees in its C++ extension, which the TorchRL 0.15 wheel
+    cannot load against torch 2.13 (``SumSegmentTreeFp32 is not available``), so this one draws
+    with ``torch.multinomial`` from the buffer's generator: ``O(capacity)`` per draw, ~0.1 ms at
+    32 000 rows, small beside one update.
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        alpha: float,
+        beta: float,
+        eps: float = 1e-8,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        if capacity < 1 or not 0 < alpha <= 1 or not 0 <= beta <= 1 or eps <= 0:
+            raise ValueError(
+                f"PrioritySampler needs capacity >= 1, alpha in (0, 1], beta in [0, 1] and "
+                f"eps > 0, got {capacity}, {alpha}, {beta}, {eps}"
+            )
+        self.alpha, self.beta, self.eps = float(alpha), float(beta), float(eps)
+        self._values = torch.zeros(capacity, dtype=torch.float32, device=device)
+        self._max_priority = 1.0
+
+    def _stored(self, priority: torch.Tensor) -> torch.Tensor:
+        return (priority.to(self._values) + self.eps).pow(self.alpha)
+
+    def extend(self, index: torch.Tensor) -> None:
+        """New rows get the largest priority seen so far."""
+        self._values[torch.as_tensor(index, device=self._values.device)] = self._stored(
+            torch.tensor(self._max_priority)
+        )
+
+    def add(self, index: int) -> None:
+        self.extend(torch.as_tensor([index]))
+
+    def update_priority(
+        self,
+        index: int | torch.Tensor,
+        priority: float | torch.Tensor,
+        *,
+        storage: Storage | None = None,
+    ) -> None:
+        """Store ``(priority + eps)^alpha`` for the rows ``index`` (the last write of a repeated
+        row wins)."""
+        index = torch.as_tensor(index, dtype=torch.long, device=self._values.device).reshape(-1)
+        priority = torch.as_tensor(priority).detach().to(self._values).reshape(-1)
+        if priority.numel() == 1:
+            priority = priority.expand(index.shape)
+        if priority.shape != index.shape:
+            raise ValueError(
+                f"update_priority: {priority.numel()} priorities for {index.numel()} rows"
+            )
+        if not bool(torch.isfinite(priority).all()) or bool((priority < 0).any()):
+            raise ValueError("update_priority: priorities must be finite and >= 0")
+        self._max_priority = max(self._max_priority, float(priority.max()))
+        self._values[index] = self._stored(priority)
+
+    def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        n = len(storage)
+        if n == 0:
+            raise RuntimeError("PrioritySampler: cannot sample from an empty buffer")
+        values = self._values[:n]
+        index = torch.multinomial(values, batch_size, replacement=True, generator=self._rng)
+        weight = (values[index] / values.min()).pow(-self.beta)
+        return index, {"priority_weight": weight}
+
+    def state_dict(self) -> dict:
+        return {
+            "values": self._values.clone(),
+            "max_priority": self._max_priority,
+            "alpha": self.alpha,
+            "beta": self.beta,
+            "eps": self.eps,
+        }
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        values = state_dict["values"]
+        if values.shape != self._values.shape:
+            raise ValueError(
+                f"PrioritySampler: saved priorities for {values.shape[0]} rows, this buffer "
+                f"holds {self._values.shape[0]}"
+            )
+        self._values.copy_(values)
+        self._max_priority = float(state_dict["max_priority"])
+        self.alpha, self.beta = float(state_dict["alpha"]), float(state_dict["beta"])
+        self.eps = float(state_dict["eps"])
+
+    def _empty(self) -> None:
+        self._values.zero_()
+        self._max_priority = 1.0
+
+    def dumps(self, path: str) -> None:
+        torch.save(self.state_dict(), f"{path}/priority_sampler.pt")
+
+    def loads(self, path: str) -> None:
+        self.load_state_dict(torch.load(f"{path}/priority_sampler.pt"))
+
+    def __repr__(self) -> str:
+        return f"PrioritySampler(alpha={self.alpha}, beta={self.beta})"
+
+
+def is_prioritized(rb: TensorDictReplayBuffer) -> bool:
+    """Whether ``rb`` samples by priority (``make_replay_buffer(per_alpha > 0)``)."""
+    return isinstance(rb._sampler, PrioritySampler)
+
+
+def set_priority_beta(rb: TensorDictReplayBuffer, beta: float) -> None:
+    """Set the importance-sampling exponent β of a prioritized buffer (annealed by training)."""
+    if not 0.0 <= beta <= 1.0:
+        raise ValueError(f"beta must be in [0, 1], got {beta}")
+    rb._sampler.beta = float(beta)
+
+
+def update_priorities(rb: TensorDictReplayBuffer, batch: TensorDictBase) -> None:
+    """Write ``batch["td_error"]`` (``[B]``, set by the update) as the new priorities of the
+    sampled rows ``batch["index"]`` of a prioritized buffer."""
+    rb.update_priority(batch.get("index"), batch.get("td_error"))
+
+
 def sample_fields(
     rb: TensorDictReplayBuffer, batch_size: int, keys: Sequence[NestedKey] = TRAIN_KEYS
 ) -> TensorDictBase:
@@ -187,12 +331,14 @@ def sample_fields(
     ``rb.sample``) and gathers each wanted entry with ``torch.index_select``, instead of
     indexing every stored entry (``gamma``, ``original_reward``, ``index``, ...) with advanced
     indexing: ~10x less time for the ``sample_chunk * batch_size`` rows of one training chunk.
-    Buffers other than a uniform :class:`RandomSampler` over a 1-D :class:`LazyTensorStorage`
-    fall back to ``rb.sample(batch_size).select(*keys)``.
+    A prioritized buffer's batch also holds the sampled ``index`` and their ``priority_weight``.
+    Buffers other than a uniform :class:`RandomSampler` or a :class:`PrioritySampler` over a
+    1-D :class:`LazyTensorStorage` fall back to ``rb.sample(batch_size).select(*keys)``.
     """
     storage, sampler = rb._storage, rb._sampler
+    prioritized = type(sampler) is PrioritySampler
     plain = (
-        type(sampler) is RandomSampler
+        (type(sampler) is RandomSampler or prioritized)
         and isinstance(storage, LazyTensorStorage)
         and getattr(storage, "ndim", 1) == 1
         and getattr(rb, "_sample_unit", None) is None
@@ -201,17 +347,21 @@ def sample_fields(
         and (rb._transform is None or all(isinstance(t, DMSUTransform) for t in rb._transform))
     )
     if not plain:
-        return rb.sample(batch_size).select(*keys)
+        extra = ("index", "priority_weight") if prioritized else ()
+        return rb.sample(batch_size).select(*keys, *extra)
     locks = [getattr(rb, name, None) for name in ("_replay_lock", "_write_lock")]
     with contextlib.ExitStack() as stack:
         for lock in locks:
             if lock is not None:
                 stack.enter_context(lock)
-        index, _ = sampler.sample(storage, batch_size)
+        index, info = sampler.sample(storage, batch_size)
         data = storage._storage
         out = TensorDict({}, batch_size=[batch_size], device=data.device)
         for key in keys:
             out.set(key, torch.index_select(data.get(key), 0, index))
+        if prioritized:
+            out.set("index", index)
+            out.set("priority_weight", info["priority_weight"].to(data.device, torch.float32))
     return out
 
 

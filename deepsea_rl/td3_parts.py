@@ -310,5 +310,6 @@ class FirstCriticTD3Loss(TD3Loss):
         first = self._cached_detach_qvalue_network_params[0]
         with first.to_module(self.qvalue_network, preserve_module_state=False):
             q = self.qvalue_network(td).get(self.tensor_keys.state_action_value).squeeze(-1)
-        loss = self._reduce_loss(-q, tensordict=tensordict, weights=None)
+        weights = self._maybe_get_priority_weight(tensordict)  # prioritized replay, as TD3Loss
+        loss = self._reduce_loss(-q, tensordict=tensordict, weights=weights)
         return loss, {"state_action_value_actor": q.detach()}

@@ -183,6 +183,9 @@ class AlgoConfig:
     mirror_augment: float = 0.0
     track_swap_augment: float = 0.0
     mirror_augment_scope: str = "all"
+    per_alpha: float = 0.0
+    per_beta: float = 0.4
+    per_beta_final: float = 1.0
     sample_chunk: int = 64
     num_threads: int | None = None
     fused_adam: bool = False
@@ -268,6 +271,14 @@ class AlgoConfig:
                 _is_num(p) and 0 <= p <= 1,
                 f"algo.{key} must be a probability in [0, 1], got {p!r}",
             )
+        _need(
+            _is_num(self.per_alpha) and 0 <= self.per_alpha <= 1,
+            "algo.per_alpha must be a number in [0, 1] (0 = uniform replay), got "
+            f"{self.per_alpha!r}",
+        )
+        for key in ("per_beta", "per_beta_final"):
+            b = getattr(self, key)
+            _need(_is_num(b) and 0 <= b <= 1, f"algo.{key} must be a number in [0, 1], got {b!r}")
         if self.exploration_env_scales is not None:
             check_env_scales(self.exploration_env_scales, self.num_envs)
         check_env_scale_scope(self.exploration_env_scales_scope)

@@ -74,9 +74,12 @@ from deepsea_rl.observation import observation_dim, observed_obstacles_of
 from deepsea_rl.population import AUTO, resolve_size, train_population
 from deepsea_rl.replay import (
     augment_by_symmetry,
+    is_prioritized,
     make_replay_buffer,
     sample_fields,
     sampler_generator,
+    set_priority_beta,
+    update_priorities,
 )
 from deepsea_rl.schedule import schedule_factor
 from deepsea_rl.train_config import DEPLOY_ACTORS, AlgoConfig, TrainConfig
@@ -255,6 +258,8 @@ def build(cfg: Mapping[str, Any]) -> Components:
         algo.num_envs,
         device=device,
         seed=seed + 1,
+        per_alpha=algo.per_alpha,
+        per_beta=algo.per_beta,
     )
     update_fn = make_update_fn(
         loss, actor_opt, critic_opt, updater, compile=algo.compile, impl=algo.update_impl
@@ -802,7 +807,47 @@ class _Trainer:
             if hasattr(c.update_fn, "polyak_weight"):  # FastTD3Update caches 1 - eps
                 c.update_fn.polyak_weight = tau
 
+    def _apply_priority_beta(self) -> None:
+        """Prioritized replay: β linear from ``algo.per_beta`` to ``algo.per_beta_final`` over
+        ``train.frames`` (held at ``per_beta`` when the run has no frame budget)."""
+        a, rb = self.algo, self.comp.replay_buffer
+        if not is_prioritized(rb):
+            return
+        beta = a.per_beta
+        if self.train.frames:
+            p = min(max(self.counters.frames / self.train.frames, 0.0), 1.0)
+            beta = a.per_beta + (a.per_beta_final - a.per_beta) * p
+        set_priority_beta(rb, beta)
+
+    def _prioritized_updates(self, n_updates: int, stop: _StopRequest) -> None:
+        """The update loop with prioritized replay: each update samples its own batch (with the
+        priorities the previous one wrote) and writes its rows' new priorities back."""
+        c, bs = self.comp, self.algo.batch_size
+        self._apply_priority_beta()
+        while n_updates > 0 and stop.signum is None:
+            with self.timer("buffer"):
+                batch = sample_fields(c.replay_buffer, bs)
+                batch = augment_by_symmetry(
+                    batch,
+                    self.algo.mirror_augment,
+                    self.algo.track_swap_augment,
+                    sampler_generator(c.replay_buffer),
+                    self.algo.mirror_augment_scope,
+                )
+            with self.timer("update"):
+                update_actor = actor_update_due(self.counters.updates, self.algo.policy_delay)
+                out = c.update_fn(batch, update_actor)
+                self._add_update_stats(*out, update_actor)
+                self.counters.updates += 1
+            with self.timer("buffer"):
+                update_priorities(c.replay_buffer, batch)
+            n_updates -= 1
+        self.counters.update_debt += n_updates  # unpaid after a stop request: paid on resume
+
     def _updates(self, n_updates: int, stop: _StopRequest) -> None:
+        if is_prioritized(self.comp.replay_buffer):
+            self._prioritized_updates(n_updates, stop)
+            return
         c, bs = self.comp, self.algo.batch_size
         chunk = max(1, self.algo.sample_chunk)
         unpack = getattr(c.update_fn, "unpack", None)

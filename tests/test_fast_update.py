@@ -245,12 +245,69 @@ def test_unsupported_network_is_refused():
         make_update_fn(loss, aopt, copt, upd, impl="jax")
 
 
-def test_batch_with_priority_weights_is_refused():
+def test_batch_with_a_loss_mask_is_refused():
     loss, aopt, copt, upd = _agent()
     batch = _batch(0)
-    batch["priority_weight"] = torch.ones(B)
+    batch["shifted_valid"] = torch.ones(B, dtype=torch.bool)
     with pytest.raises(ValueError, match="masks / weights"):
         make_update_fn(loss, aopt, copt, upd, impl="fast")(batch, False)
+
+
+def _weighted(seed: int) -> TensorDict:
+    batch = _batch(seed)
+    g = torch.Generator().manual_seed(100 + seed)
+    batch["priority_weight"] = torch.rand(B, generator=g) + 0.05
+    return batch
+
+
+def test_fast_update_equals_torchrl_with_priority_weights():
+    """Prioritized batches: weighted losses, gradients, states and new priorities all equal."""
+    a, b = _agent(layer_norm=True), _agent(layer_norm=True)
+    torchrl_fn = make_update_fn(*a, impl="torchrl")
+    fast_fn = make_update_fn(*b, impl="fast")
+    for i in range(4):
+        update_actor = actor_update_due(i, 2)
+        batch_a, batch_b = _weighted(i), _weighted(i)
+        torch.manual_seed(1000 + i)
+        out_a = torchrl_fn(batch_a, update_actor)
+        torch.manual_seed(1000 + i)
+        out_b = fast_fn(batch_b, update_actor)
+        for x, y in zip(out_a, out_b, strict=True):
+            assert torch.equal(x, y), i
+        assert torch.equal(batch_a["td_error"], batch_b["td_error"]), i
+        assert batch_b["td_error"].shape == (B,) and (batch_b["td_error"] >= 0).all()
+        _assert_same_state(a, b)
+
+
+def test_unit_priority_weights_give_the_unweighted_update():
+    """w = 1 everywhere is the uniform-replay update (same losses up to rounding)."""
+    a, b = _agent(), _agent()
+    fa, fb = make_update_fn(*a, impl="fast"), make_update_fn(*b, impl="fast")
+    plain, ones = _batch(3), _batch(3)
+    ones["priority_weight"] = torch.ones(B)
+    torch.manual_seed(7)
+    out_a = fa(plain, True)
+    torch.manual_seed(7)
+    out_b = fb(ones, True)
+    for x, y in zip(out_a, out_b, strict=True):
+        torch.testing.assert_close(x, y)
+    assert "td_error" not in plain.keys() and "td_error" in ones.keys()
+
+
+def test_priority_weights_shift_the_critic_loss_to_heavy_rows():
+    """The weighted critic loss is Σ w·l / Σ w: all weight on one row gives that row's loss."""
+    loss, aopt, copt, upd = _agent()
+    fast = FastTD3Update(loss, aopt, copt, upd)
+    batch = _batch(5)
+    obs, act, rew, nobs, term, steps = fast.unpack(batch)
+    torch.manual_seed(0)
+    _, pred, target = fast.critic_loss(obs, act, rew, nobs, term, steps)
+    per_row = ((pred - target) ** 2).sum(0)
+    w = torch.zeros(B)
+    w[11] = 2.0
+    torch.manual_seed(0)
+    lq, _, _ = fast.critic_loss(obs, act, rew, nobs, term, steps, w)
+    torch.testing.assert_close(lq, per_row[11])
 
 
 def test_build_uses_fast_by_default_and_torchrl_on_request():

@@ -57,6 +57,14 @@ mirror_augment_scope: all
 # 0.5, 6 seeds: more precise paths (s_path 0.27 vs 0.34 m), no faster on average (0.751 vs
 # 0.762 m/s), obstacles 96.3 vs 97.7 %; not adopted (docs/experiments.md)
 track_swap_augment: 0.0
+# [R] prioritized experience replay (Schaul et al. 2016; TorchRL's PrioritizedSampler): a stored
+# transition is sampled with probability ~ (|delta| + 1e-8)^per_alpha, delta = max_i |Q_i - y| of
+# its last update, and its losses weighted by (p_i / p_min)^-beta, beta linear from per_beta to
+# per_beta_final over train.frames. 0 = uniform replay (Table 4). Needs update_impl: fast or
+# torchrl; each update samples its own batch (sample_chunk is not used).
+per_alpha: 0.0
+per_beta: 0.4
+per_beta_final: 1.0
 # pipeline [R]
 num_envs: 64  # parallel envs of the batched MiningEnv (env.num_envs follows this value)
 steps_per_batch: 8  # batched env steps per collector batch: frames_per_batch = num_envs * this
