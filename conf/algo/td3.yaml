@@ -60,8 +60,8 @@ track_swap_augment: 0.0
 # [R] prioritized experience replay (Schaul et al. 2016; TorchRL's PrioritizedSampler): a stored
 # transition is sampled with probability ~ (|delta| + 1e-8)^per_alpha, delta = max_i |Q_i - y| of
 # its last update, and its losses weighted by (p_i / p_min)^-beta, beta linear from per_beta to
-# per_beta_final over train.frames. 0 = uniform replay (Table 4). Needs update_impl: fast or
-# torchrl; each update samples its own batch (sample_chunk is not used). 0.6, 2 seeds: 5.5 vs 8.5
+# per_beta_final over train.frames. 0 = uniform replay (Table 4). Works with either
+# update_impl; each update samples its own batch (sample_chunk is not used). 0.6, 2 seeds: 5.5 vs 8.5
 # targets met, more stalls at obstacles, slower (docs/experiments.md); not adopted
 per_alpha: 0.0
 per_beta: 0.4
