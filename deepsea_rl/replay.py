@@ -298,7 +298,7 @@ class PrioritySampler(Sampler):
         torch.save(self.state_dict(), f"{path}/priority_sampler.pt")
 
     def loads(self, path: str) -> None:
-        self.load_state_dict(torch.load(f"{path}/priority_sampler.pt"))
+        self.load_state_dict(torch.load(f"{path}/priority_sampler.pt", weights_only=True))
 
     def __repr__(self) -> str:
         return f"PrioritySampler(alpha={self.alpha}, beta={self.beta})"

@@ -208,3 +208,15 @@ def test_prioritized_run_anneals_beta_to_its_final_value(tmp_path):
     _, ckpt = _tiny_run(tmp_path, "a", "algo.per_alpha=0.6", "algo.per_beta=0.2")
     beta = ckpt["training"]["replay_buffer"]["_sampler"]["beta"]
     assert beta == pytest.approx(1.0)
+
+
+def test_sampler_dumps_and_loads_its_priorities(tmp_path):
+    """``dumps`` / ``loads`` (TorchRL's on-disk buffer format) keep priorities, max and beta."""
+    rb = _buffer()
+    rb.update_priority(torch.arange(18), torch.arange(18.0))
+    set_priority_beta(rb, 0.7)
+    rb._sampler.dumps(str(tmp_path))
+    other = PrioritySampler(100, alpha=0.2, beta=0.1)
+    other.loads(str(tmp_path))
+    assert torch.equal(other._values, rb._sampler._values)
+    assert (other.alpha, other.beta, other._max_priority) == (ALPHA, 0.7, 17.0)
