@@ -51,9 +51,9 @@ __all__ = [
     "augment_by_symmetry",
     "compute_td_target",
     "make_nstep_transform",
+    "is_prioritized",
     "make_replay_buffer",
     "nstep_targets_reference",
-    "is_prioritized",
     "sample_fields",
     "sampler_generator",
     "set_priority_beta",
@@ -205,8 +205,8 @@ class PrioritySampler(Sampler):
     and returns ``{"priority_weight": (P_i / P_min)^-beta}`` (1 for the least likely row).
     TorchRL's sampler keeps its sum trees in its C++ extension, which the TorchRL 0.15 wheel
     cannot load against torch 2.13 (``SumSegmentTreeFp32 is not available``), so this one draws
-    with ``torch.multinomial`` from the buffer's generator: ``O(capacity)`` per draw, ~0.1 ms at
-    32 000 rows, small beside one update.
+    with ``torch.multinomial`` from the buffer's generator: ``O(capacity)`` per draw, ~0.3 ms for
+    512 of 32 000 rows (measured on this CPU under load), small beside one update.
     """
 
     def __init__(

@@ -819,6 +819,17 @@ class _Trainer:
             beta = a.per_beta + (a.per_beta_final - a.per_beta) * p
         set_priority_beta(rb, beta)
 
+    def _sample(self, n: int) -> TensorDictBase:
+        """``n`` training rows from the replay buffer, with the symmetry augmentations applied."""
+        a, rb = self.algo, self.comp.replay_buffer
+        return augment_by_symmetry(
+            sample_fields(rb, n),
+            a.mirror_augment,
+            a.track_swap_augment,
+            sampler_generator(rb),
+            a.mirror_augment_scope,
+        )
+
     def _prioritized_updates(self, n_updates: int, stop: _StopRequest) -> None:
         """The update loop with prioritized replay: each update samples its own batch (with the
         priorities the previous one wrote) and writes its rows' new priorities back."""
@@ -826,14 +837,7 @@ class _Trainer:
         self._apply_priority_beta()
         while n_updates > 0 and stop.signum is None:
             with self.timer("buffer"):
-                batch = sample_fields(c.replay_buffer, bs)
-                batch = augment_by_symmetry(
-                    batch,
-                    self.algo.mirror_augment,
-                    self.algo.track_swap_augment,
-                    sampler_generator(c.replay_buffer),
-                    self.algo.mirror_augment_scope,
-                )
+                batch = self._sample(bs)
             with self.timer("update"):
                 update_actor = actor_update_due(self.counters.updates, self.algo.policy_delay)
                 out = c.update_fn(batch, update_actor)
@@ -854,14 +858,7 @@ class _Trainer:
         while n_updates > 0 and stop.signum is None:
             k = min(chunk, n_updates)
             with self.timer("buffer"):
-                big = sample_fields(c.replay_buffer, k * bs)
-                big = augment_by_symmetry(
-                    big,
-                    self.algo.mirror_augment,
-                    self.algo.track_swap_augment,
-                    sampler_generator(c.replay_buffer),
-                    self.algo.mirror_augment_scope,
-                ).reshape(k, bs)
+                big = self._sample(k * bs).reshape(k, bs)
                 # FastTD3Update: unpack the chunk once, index plain tensors per update.
                 tensors = unpack(big) if unpack is not None else None
             with self.timer("update"):
