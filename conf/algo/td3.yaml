@@ -17,7 +17,7 @@ tau: 0.005
 # met 7.62 vs 7.75, not adopted (docs/experiments.md, "A larger replay buffer")
 buffer_size: 32000
 batch_size: 512  # [T4]
-policy_noise: 0.2  # [T4] target policy smoothing sigma1
+policy_noise: 0.2  # [T4] target policy smoothing sigma1 (0.1, 2 seeds: 7.0 vs 8.5 targets, more collisions)
 noise_clip: 0.5  # [T4] clip c of the smoothing noise
 exploration_sigma: 0.1  # [T4] sigma2; decays as sigma2 * decay^(t / decay_every), t = env frames
 exploration_decay: 0.9  # [T4]
@@ -70,6 +70,8 @@ per_beta_final: 1.0
 num_envs: 64  # parallel envs of the batched MiningEnv (env.num_envs follows this value)
 steps_per_batch: 8  # batched env steps per collector batch: frames_per_batch = num_envs * this
 updates_per_frame: 0.25  # TD3 updates per collected env frame (0.25 = 16 per batched step of 64)
+# 0.5 on 400 k frames (1 seed) worse; 0.125 on 1.6 M frames (same updates, 6 seeds): 7.67 vs 7.83
+# targets, multidir better on the 5 seeds that learn obstacles, 1 seed never learns them (docs/experiments.md)
 warmup_frames: 10000  # uniform random actions in [-1, 1] and no updates for this many frames
 sample_chunk: 64  # updates whose batches are drawn from the buffer in one sample call
 # speed [R]
