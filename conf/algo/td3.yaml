@@ -17,7 +17,7 @@ tau: 0.005
 # met 7.62 vs 7.75, not adopted (docs/experiments.md, "A larger replay buffer")
 buffer_size: 32000
 batch_size: 512  # [T4]
-policy_noise: 0.2  # [T4] target policy smoothing sigma1 (0.1, 2 seeds: 7.0 vs 8.5 targets, more collisions)
+policy_noise: 0.2  # [T4] target policy smoothing sigma1 (0.1 / 0.3, 2 seeds: 7.0 / 7.5 vs 8.5 targets, more collisions)
 noise_clip: 0.5  # [T4] clip c of the smoothing noise
 exploration_sigma: 0.1  # [T4] sigma2; decays as sigma2 * decay^(t / decay_every), t = env frames
 exploration_decay: 0.9  # [T4]
