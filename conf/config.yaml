@@ -22,7 +22,10 @@ env:
 
 train:
   episodes: null  # stop after this many completed episodes (paper: 8000) ...
-  frames: 800000  # ... or after this many env frames (whichever is set; both: first reached)
+  # ... or after this many env frames (whichever is set; both: first reached). 600 k since
+  # 2026-12-23 (was 800 k): a learner meets as many targets at 600 k (6 seeds, docs/experiments.md,
+  # "Three learners of 600 k frames"), and three of them fit the hour where two of 800 k did
+  frames: 600000
   max_minutes: 57  # wall-clock cap for this process (null = none); the default run fits 1 h
   log_every_frames: 10000  # scalars every this many env frames
   rate_window: 100  # episodes in the success / collision / timeout rate window
@@ -64,7 +67,7 @@ train:
   # each job of a -m sweep and for train() called from Python; resume=<dir>: its member count.
   # 1: one learner, the plain run of `seed`
   population: auto
-  population_jobs: null  # members at once (null: one per CPU core, at most population)
+  population_jobs: null  # members at once (null: all of them; they share the cores)
   # which member to keep: targets = most of the nine acceptance targets
   # (deepsea_rl/evaluation/targets.py) met by its best.pt on evaluate.py's protocols at
   # population_rank_seed (not the test seed 0), ties to the validation score (25-53 s per member

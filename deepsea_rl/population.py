@@ -1,9 +1,9 @@
 """Independent learners side by side, the one meeting the most targets kept (``train.population``).
 
 ``python train.py env=dte algo.nstep=5`` (``train.population=auto``, the default:
-:func:`resolve_size` makes it 2 for a single run on a machine with two cores) or
-``train.population=2`` trains two complete, independent runs at once, one process each
-(``train.population_jobs`` at a time, default one per core), and keeps the member whose
+:func:`resolve_size` makes it 3 for a single run on a machine with two cores) or
+``train.population=3`` trains three complete, independent runs at once, one process each
+(``train.population_jobs`` at a time, default all of them), and keeps the member whose
 ``best.pt`` meets the most acceptance targets (:mod:`deepsea_rl.evaluation.targets`) on a
 **ranking suite**: ``evaluate.py``'s protocols on a held-out seed
 (``train.population_rank_seed``, default 1000003; the test set is seed 0), ties broken by the
@@ -28,7 +28,9 @@ Why (docs/experiments.md, "Two learners, the better validated one kept" and "Ran
 members on a held-out suite"): the default run's test results vary more between seeds than
 between most settings tried, and a second learner costs only the core that a one-learner run
 leaves idle. The validation score ranks runs by targets met with Spearman 0.46 over 17 runs;
-the ranking suite (25-53 s per member) with 0.84.
+the ranking suite (25-53 s per member) with 0.84. Three learners of 600 k frames each
+(docs/experiments.md, "Three learners of 600 k frames") take ~1.1x the wall time of two of
+800 k, and a third draw lifts the share of runs whose kept member meets all nine targets.
 
 ``python train.py resume=<run dir> <same overrides>`` resumes every member in its own
 ``members/<i>/`` (``auto`` takes the directory's member count) and chooses again.
@@ -64,7 +66,9 @@ RECORD = "population.json"
 
 #: ``train.population=auto``: this many learners for a single run on a machine with the cores.
 AUTO = "auto"
-AUTO_SIZE = 2
+AUTO_SIZE = 3
+#: ... given at least this many CPU cores per ``algo.num_threads`` (else one learner).
+AUTO_MIN_CORES = 2
 
 #: ``train.population_rank``: most targets met on the ranking suite, or the validation score.
 RANK_RULES = ("targets", "validation")
@@ -113,8 +117,10 @@ def resolve_size(plain: Mapping[str, Any], *, single_run: bool) -> tuple[int, st
       so a sweep compares the runs of its seeds and a parallel launcher keeps one process per
       job) or :func:`deepsea_rl.training.train` called from Python, not from ``train.py``;
     - 1 with validation off (nothing to choose by), with ``algo.device`` not ``cpu``, or with
-      fewer CPU cores than :data:`AUTO_SIZE` × ``algo.num_threads`` (``0``/``null``: all cores);
-    - else :data:`AUTO_SIZE` (2): two learners, one core each, the better ranked one kept.
+      fewer CPU cores than :data:`AUTO_MIN_CORES` × ``algo.num_threads`` (``0``/``null``: all
+      cores);
+    - else :data:`AUTO_SIZE` (3): three learners, all at once on the cores, the best ranked
+      one kept.
     """
     size = plain["train"].get("population", AUTO)
     if size != AUTO:
@@ -134,12 +140,12 @@ def resolve_size(plain: Mapping[str, Any], *, single_run: bool) -> tuple[int, st
         return 1, f"train.population=auto: 1 (algo.device={algo.get('device')})"
     threads = algo.get("num_threads") or 0
     cores = os.cpu_count() or 1
-    if not threads or cores < AUTO_SIZE * threads:
+    if not threads or cores < AUTO_MIN_CORES * threads:
         return 1, (
             f"train.population=auto: 1 ({cores} CPU cores, algo.num_threads={threads or 'all'})"
         )
     return AUTO_SIZE, (
-        f"train.population=auto: {AUTO_SIZE} learners on {cores} CPU cores, the better "
+        f"train.population=auto: {AUTO_SIZE} learners on {cores} CPU cores, the best "
         "ranked one kept (train.population=1: one learner)"
     )
 
@@ -190,7 +196,7 @@ def _check(plain: Mapping[str, Any], size: int, jobs: int | None) -> int:
         )
     if isinstance(plain.get("seed"), bool) or not isinstance(plain.get("seed"), int):
         raise ValueError(f"seed must be an integer, got {plain.get('seed')!r}")
-    return min(size, jobs if jobs is not None else max(1, os.cpu_count() or 1))
+    return min(size, jobs if jobs is not None else size)
 
 
 def _start(member: _Member, cfg: Mapping[str, Any]) -> None:
