@@ -1,8 +1,8 @@
 """Train TD3 + Dynamic Multi-Step Update on the deep-sea mining env (Hydra app).
 
     python train.py env=dte algo.nstep=5                     # one run -> outputs/<date>/<time>/
-                                     # (train.population=auto: 3 learners, all at once on the
-                                     # cores, the one meeting most targets kept; =1: one)
+                                     # (train.population=auto: 2 learners, one per core, the
+                                     # one meeting more targets kept; train.population=1: one)
     python train.py -m env=roe,ope,dte algo.nstep=1,2,3,4,5,6 seed=1,2,3   # sequential sweep
     python train.py -m hydra/launcher=joblib hydra.launcher.n_jobs=2 algo.nstep=1,5
     python train.py resume=outputs/2025-01-01/12-00-00       # continue a run (same overrides)

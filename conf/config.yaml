@@ -22,10 +22,10 @@ env:
 
 train:
   episodes: null  # stop after this many completed episodes (paper: 8000) ...
-  # ... or after this many env frames (whichever is set; both: first reached). 600 k since
-  # 2026-12-23 (was 800 k): a learner meets as many targets at 600 k (6 seeds, docs/experiments.md,
-  # "Three learners of 600 k frames"), and three of them fit the hour where two of 800 k did
-  frames: 600000
+  # ... or after this many env frames (whichever is set; both: first reached). 600 k, 9 runs:
+  # 6.56 vs 7.63 targets per run, all nine on 22 vs 30 %; three of them in one run (the wall time
+  # of two 800 k learners x 1.2) no better than two of 800 k (docs/experiments.md)
+  frames: 800000
   max_minutes: 57  # wall-clock cap for this process (null = none); the default run fits 1 h
   log_every_frames: 10000  # scalars every this many env frames
   rate_window: 100  # episodes in the success / collision / timeout rate window
@@ -67,7 +67,9 @@ train:
   # each job of a -m sweep and for train() called from Python; resume=<dir>: its member count.
   # 1: one learner, the plain run of `seed`
   population: auto
-  population_jobs: null  # members at once (null: all of them; they share the cores)
+  # members at once (null: all of them, sharing the cores: three runs of length T take ~1.5 T on
+  # two cores, against 2 T two at a time)
+  population_jobs: null
   # which member to keep: targets = most of the nine acceptance targets
   # (deepsea_rl/evaluation/targets.py) met by its best.pt on evaluate.py's protocols at
   # population_rank_seed (not the test seed 0), ties to the validation score (25-53 s per member

@@ -1,8 +1,8 @@
 """Independent learners side by side, the one meeting the most targets kept (``train.population``).
 
 ``python train.py env=dte algo.nstep=5`` (``train.population=auto``, the default:
-:func:`resolve_size` makes it 3 for a single run on a machine with two cores) or
-``train.population=3`` trains three complete, independent runs at once, one process each
+:func:`resolve_size` makes it 2 for a single run on a machine with two cores) or
+``train.population=2`` trains two complete, independent runs at once, one process each
 (``train.population_jobs`` at a time, default all of them), and keeps the member whose
 ``best.pt`` meets the most acceptance targets (:mod:`deepsea_rl.evaluation.targets`) on a
 **ranking suite**: ``evaluate.py``'s protocols on a held-out seed
@@ -29,8 +29,8 @@ members on a held-out suite"): the default run's test results vary more between 
 between most settings tried, and a second learner costs only the core that a one-learner run
 leaves idle. The validation score ranks runs by targets met with Spearman 0.46 over 17 runs;
 the ranking suite (25-53 s per member) with 0.84. Three learners of 600 k frames each
-(docs/experiments.md, "Three learners of 600 k frames") take ~1.1x the wall time of two of
-800 k, and a third draw lifts the share of runs whose kept member meets all nine targets.
+(docs/experiments.md, "Three learners of 600 k frames", 9 runs) were no better than two of
+800 k: a 600 k learner meets fewer targets (6.56 against 7.63 per run).
 
 ``python train.py resume=<run dir> <same overrides>`` resumes every member in its own
 ``members/<i>/`` (``auto`` takes the directory's member count) and chooses again.
@@ -66,7 +66,7 @@ RECORD = "population.json"
 
 #: ``train.population=auto``: this many learners for a single run on a machine with the cores.
 AUTO = "auto"
-AUTO_SIZE = 3
+AUTO_SIZE = 2
 #: ... given at least this many CPU cores per ``algo.num_threads`` (else one learner).
 AUTO_MIN_CORES = 2
 
@@ -119,8 +119,7 @@ def resolve_size(plain: Mapping[str, Any], *, single_run: bool) -> tuple[int, st
     - 1 with validation off (nothing to choose by), with ``algo.device`` not ``cpu``, or with
       fewer CPU cores than :data:`AUTO_MIN_CORES` × ``algo.num_threads`` (``0``/``null``: all
       cores);
-    - else :data:`AUTO_SIZE` (3): three learners, all at once on the cores, the best ranked
-      one kept.
+    - else :data:`AUTO_SIZE` (2): two learners, one core each, the better ranked one kept.
     """
     size = plain["train"].get("population", AUTO)
     if size != AUTO:
@@ -145,7 +144,7 @@ def resolve_size(plain: Mapping[str, Any], *, single_run: bool) -> tuple[int, st
             f"train.population=auto: 1 ({cores} CPU cores, algo.num_threads={threads or 'all'})"
         )
     return AUTO_SIZE, (
-        f"train.population=auto: {AUTO_SIZE} learners on {cores} CPU cores, the best "
+        f"train.population=auto: {AUTO_SIZE} learners on {cores} CPU cores, the better "
         "ranked one kept (train.population=1: one learner)"
     )
 

@@ -334,12 +334,12 @@ def _plain(**train: object) -> dict:
     }
 
 
-def test_auto_is_three_learners_for_a_single_run_on_two_cores(monkeypatch) -> None:
-    """auto: 3 for a single train.py run on >= 2 cores; 1 on one core; integers pass as given."""
+def test_auto_is_two_learners_for_a_single_run_on_two_cores(monkeypatch) -> None:
+    """auto: 2 for a single train.py run on >= 2 cores; 1 on one core; integers pass as given."""
     from deepsea_rl.population import resolve_size
 
     monkeypatch.setattr("os.cpu_count", lambda: 2)
-    assert resolve_size(_plain(), single_run=True)[0] == 3
+    assert resolve_size(_plain(), single_run=True)[0] == 2
     assert resolve_size(_plain(population=3), single_run=False) == (3, "train.population=3")
     monkeypatch.setattr("os.cpu_count", lambda: 1)
     size, why = resolve_size(_plain(), single_run=True)
@@ -398,8 +398,8 @@ def test_train_from_python_with_auto_is_one_run(tmp_path) -> None:
     assert cfg["train"]["population"] == 1  # the saved config holds the number
 
 
-def test_train_py_default_trains_three_learners_and_a_sweep_job_one(tmp_path) -> None:
-    """`python train.py` (auto) trains 3 members on a >= 2-core machine; `-m` one per job."""
+def test_train_py_default_trains_two_learners_and_a_sweep_job_one(tmp_path) -> None:
+    """`python train.py` (auto) trains 2 members on a >= 2-core machine; `-m` one per job."""
     import os
     import subprocess
     import sys
@@ -418,7 +418,7 @@ def test_train_py_default_trains_three_learners_and_a_sweep_job_one(tmp_path) ->
     assert proc.returncode == 0, proc.stderr[-3000:]
     two = (os.cpu_count() or 1) >= 2
     assert (run / "population.json").is_file() == two
-    assert ("train.population=auto: 3 learners" in proc.stdout) == two
+    assert ("train.population=auto: 2 learners" in proc.stdout) == two
     sweep = tmp_path / "sweep"
     proc = subprocess.run(
         [sys.executable, str(ROOT / "train.py"), "-m", "seed=3", *common,

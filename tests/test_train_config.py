@@ -64,7 +64,7 @@ def test_project_defaults_build_typed_settings():
     assert (algo.lr_schedule, algo.lr_final_factor, algo.schedule_tau) == ("cosine", 0.1, True)
     assert algo.frames_per_batch == 64 * 8
     train = TrainConfig.from_mapping(TRAIN)
-    assert train.frames == 600000 and train.episodes is None and not train.by_episodes
+    assert train.frames == 800000 and train.episodes is None and not train.by_episodes
     assert train.validate_every == 100000
     assert (train.deploy_actor, train.deploy_mirror) == ("online", "obstacle_free")
     assert train.deploy_throttle == "balanced" and train.deploy_balance_bearing == [0.1, 0.3]
