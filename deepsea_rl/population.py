@@ -67,8 +67,6 @@ RECORD = "population.json"
 #: ``train.population=auto``: this many learners for a single run on a machine with the cores.
 AUTO = "auto"
 AUTO_SIZE = 2
-#: ... given at least this many CPU cores per ``algo.num_threads`` (else one learner).
-AUTO_MIN_CORES = 2
 
 #: ``train.population_rank``: most targets met on the ranking suite, or the validation score.
 RANK_RULES = ("targets", "validation")
@@ -117,8 +115,7 @@ def resolve_size(plain: Mapping[str, Any], *, single_run: bool) -> tuple[int, st
       so a sweep compares the runs of its seeds and a parallel launcher keeps one process per
       job) or :func:`deepsea_rl.training.train` called from Python, not from ``train.py``;
     - 1 with validation off (nothing to choose by), with ``algo.device`` not ``cpu``, or with
-      fewer CPU cores than :data:`AUTO_MIN_CORES` × ``algo.num_threads`` (``0``/``null``: all
-      cores);
+      fewer CPU cores than :data:`AUTO_SIZE` × ``algo.num_threads`` (``0``/``null``: all cores);
     - else :data:`AUTO_SIZE` (2): two learners, one core each, the better ranked one kept.
     """
     size = plain["train"].get("population", AUTO)
@@ -139,7 +136,7 @@ def resolve_size(plain: Mapping[str, Any], *, single_run: bool) -> tuple[int, st
         return 1, f"train.population=auto: 1 (algo.device={algo.get('device')})"
     threads = algo.get("num_threads") or 0
     cores = os.cpu_count() or 1
-    if not threads or cores < AUTO_MIN_CORES * threads:
+    if not threads or cores < AUTO_SIZE * threads:
         return 1, (
             f"train.population=auto: 1 ({cores} CPU cores, algo.num_threads={threads or 'all'})"
         )
