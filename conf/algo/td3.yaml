@@ -71,7 +71,8 @@ num_envs: 64  # parallel envs of the batched MiningEnv (env.num_envs follows thi
 steps_per_batch: 8  # batched env steps per collector batch: frames_per_batch = num_envs * this
 updates_per_frame: 0.25  # TD3 updates per collected env frame (0.25 = 16 per batched step of 64)
 # 0.5 on 400 k frames (1 seed) worse; 0.125 on 1.6 M frames (same updates, 6 seeds): 7.67 vs 7.83
-# targets, multidir better on the 5 seeds that learn obstacles, 1 seed never learns them (docs/experiments.md)
+# targets, multidir better on the 5 seeds that learn obstacles, 1 seed never learns them; 0.1875 on
+# 1.07 M frames (6 seeds): 8.17 vs 7.83, all nine on 2 of 6 either way (docs/experiments.md)
 warmup_frames: 10000  # uniform random actions in [-1, 1] and no updates for this many frames
 sample_chunk: 64  # updates whose batches are drawn from the buffer in one sample call
 # speed [R]
