@@ -50,11 +50,14 @@ def worker(args: argparse.Namespace) -> None:
     delay = args.start_at - time.time()
     if delay > 0:
         time.sleep(delay)
+    late = max(0.0, -delay)  # s this worker started after the shared instant
     n, t0 = 0, time.perf_counter()
     while (elapsed := time.perf_counter() - t0) < args.seconds:
         td3.update(batch, update_actor=n % 2 == 1)
         n += 1
-    print(json.dumps({"updates": n, "seconds": elapsed, "updates_per_s": n / elapsed}))
+    print(
+        json.dumps({"updates": n, "seconds": elapsed, "updates_per_s": n / elapsed, "late_s": late})
+    )
 
 
 def _launch(args: argparse.Namespace, threads: int, start_at: float) -> subprocess.Popen:
@@ -88,7 +91,14 @@ def _run(args: argparse.Namespace, processes: int, threads: int) -> list[float]:
         out, _ = p.communicate()
         if p.returncode != 0:
             raise SystemExit(f"a worker failed (exit {p.returncode}); run it alone to see why")
-        rates.append(json.loads(out.strip().splitlines()[-1])["updates_per_s"])
+        res = json.loads(out.strip().splitlines()[-1])
+        if res["late_s"] > 0.5:
+            print(
+                f"warning: a worker started {res['late_s']:.1f} s after the shared start, so the "
+                f"windows overlap only partly; raise --startup (now {args.startup:g} s)",
+                file=sys.stderr,
+            )
+        rates.append(res["updates_per_s"])
     return rates
 
 
