@@ -20,7 +20,10 @@ independent: each run is in several), the mean test targets of the member each r
 ``validation`` (highest score, ties to member 0) and ``suite`` (most suite targets, ties to the
 score). With several suites, ``merged`` ranks by the targets met by the suites' mean values.
 ``--sizes 1 2 3 4`` also tables every k-subset for each population size k (the share of
-populations whose kept member meets all nine).
+populations whose kept member meets all nine). ``--cross <test eval dir> [...] --cross-suite
+<dir> [...]`` tables the mixed populations of two settings: every pair of one run of the
+positional directories and one run of the ``--cross`` directories (ranked on their own suite
+directories, the same suites in the same order).
 """
 
 from __future__ import annotations
@@ -76,7 +79,26 @@ def main() -> None:
         default=[],
         help="also table every k-subset of the runs for these population sizes k",
     )
+    ap.add_argument(
+        "--cross",
+        nargs="+",
+        type=Path,
+        default=[],
+        help="runs of a second setting: also table every (positional run, cross run) pair",
+    )
+    ap.add_argument(
+        "--cross-suite",
+        action="append",
+        type=Path,
+        default=[],
+        help="the suite directories of the --cross runs (as many as --suite, same order)",
+    )
     args = ap.parse_args()
+    if args.cross and len(args.cross_suite) != len(args.suite):
+        ap.error(
+            f"--cross needs one --cross-suite per --suite ({len(args.suite)}), "
+            f"got {len(args.cross_suite)}"
+        )
     if any(k < 1 or k > len(args.dirs) for k in args.sizes):
         ap.error(f"--sizes must lie in 1..{len(args.dirs)} (the number of runs), got {args.sizes}")
     runs = [_load(d, args.suite) for d in args.dirs]
@@ -95,13 +117,15 @@ def main() -> None:
     by_seed = {r["seed"]: r for r in runs}
     pairs = [(r, by_seed[r["seed"] + 1000]) for r in runs if r["seed"] + 1000 in by_seed]
     pool = list(itertools.combinations(runs, 2))
+    cross = [(a, b) for a in runs for b in (_load(d, args.cross_suite) for d in args.cross)]
     print()
     print("| pairs | n | one run | better member | " + " | ".join(rules) + " |")
     print("|---" * (4 + len(rules)) + "|")
-    for label, group in (("(s, s + 1000)", pairs), ("every 2-subset", pool)):
+    groups = (("(s, s + 1000)", pairs), ("every 2-subset", pool), ("one of each setting", cross))
+    for label, group in groups:
         if not group:
             continue
-        # one run: member 0 of a training seed's pair; the mean of both runs of a 2-subset
+        # one run: member 0 of a training seed's pair; the mean of both runs otherwise
         one = (
             (lambda a, b: a["test"])
             if group is pairs
