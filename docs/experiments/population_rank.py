@@ -117,7 +117,8 @@ def main() -> None:
     by_seed = {r["seed"]: r for r in runs}
     pairs = [(r, by_seed[r["seed"] + 1000]) for r in runs if r["seed"] + 1000 in by_seed]
     pool = list(itertools.combinations(runs, 2))
-    cross = [(a, b) for a in runs for b in (_load(d, args.cross_suite) for d in args.cross)]
+    cross_runs = [_load(d, args.cross_suite) for d in args.cross]
+    cross = [(a, b) for a in runs for b in cross_runs]
     print()
     print("| pairs | n | one run | better member | " + " | ".join(rules) + " |")
     print("|---" * (4 + len(rules)) + "|")
