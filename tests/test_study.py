@@ -363,3 +363,12 @@ def test_submitit_sweep_to_claims_table(tmp_path):
         "study.md",
     ]
     assert sum(p.stat().st_size for p in out.rglob("*") if p.is_file()) < 2_000_000
+
+
+def test_cli_evaluate_grades_the_same_checkpoint_as_the_sweep_callback():
+    """`python -m deepsea_rl.study evaluate` defaults to the checkpoint `+study=evaluate` grades."""
+    from deepsea_rl.study.__main__ import build_parser
+
+    callback = yaml.safe_load((CONF / "study" / "evaluate.yaml").read_text())
+    args = build_parser().parse_args(["evaluate", "some/sweep"])
+    assert args.checkpoint == callback["study"]["evaluate"]["checkpoint"] == "best"

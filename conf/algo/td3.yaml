@@ -77,11 +77,11 @@ warmup_frames: 10000  # uniform random actions in [-1, 1] and no updates for thi
 sample_chunk: 64  # updates whose batches are drawn from the buffer in one sample call
 # speed [R]
 device: cpu  # cpu | cuda | cuda:N
-num_threads: 1  # torch.set_num_threads; 2 measured slower here (small matmuls, shared cores)
+num_threads: 1  # torch.set_num_threads; 2: 1.31-1.48x for one run alone with OMP_WAIT_POLICY=ACTIVE, ~1x otherwise; keep 1 when runs share the cores (README)
 matmul_precision: highest  # float32 matmuls; medium = bf16 on AMX CPUs (1.5x faster at 256 wide)
 fused_adam: true  # single-kernel Adam
 # torch.compile the env step (MiningEnv compile_step): auto = after 1000 eager env steps (short
-# runs and tests stay eager), true = from the first step, false = never; ~4x faster at 64 envs
+# runs and tests stay eager), true = from the first step, false = never; 5.1-5.9x faster at 64 envs
 env_compile_step: auto
 update_impl: fast  # fast: deepsea_rl.fast_td3 (TD3Loss maths, bit-identical, faster); torchrl: TD3Loss calls
 compile: false  # torch.compile the update (true or a dict of kwargs); 1.2-2x SLOWER on this CPU

@@ -93,7 +93,8 @@ def _status(args: argparse.Namespace) -> int:
     return 0 if jobs else 2
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``python -m deepsea_rl.study`` (aggregate, evaluate, status)."""
     parser = argparse.ArgumentParser(
         prog="python -m deepsea_rl.study", description=__doc__.split("\n\n")[0]
     )
@@ -114,7 +115,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     e.add_argument("dirs", nargs="+")
     e.add_argument("--trials", type=int, default=500)
     e.add_argument("--protocol", default="all")
-    e.add_argument("--checkpoint", default="final", help="final | best | last | path in job")
+    e.add_argument(
+        "--checkpoint",
+        default="best",
+        help="best (best.pt, final.pt without it: as the sweep's +study=evaluate and evaluate.py "
+        "on a run dir) | final | last | path in job",
+    )
     e.add_argument("--test-seed", type=int, default=0)
     e.add_argument("--no-figures", action="store_true")
     e.add_argument("--save-rollouts", action="store_true")
@@ -124,7 +130,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     s = sub.add_parser("status", help="list the jobs and their status")
     s.add_argument("dirs", nargs="+")
     s.set_defaults(func=_status)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     return int(args.func(args))
 
 
