@@ -594,6 +594,15 @@ def train_population(cfg: Any, run_dir: str | Path | None = None) -> dict[str, A
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     kept = f"population: kept member {record['chosen']} (seed {record['chosen_seed']})"
     print(f"{kept}; {_scores(record)}")
+    short = [m for m in record.get("members", []) if m.get("stop_reason") == "max_minutes"]
+    if short:
+        which = ", ".join(f"{m['index']} ({m['frames']} frames)" for m in short)
+        print(
+            f"population: member {which} stopped at train.max_minutes before train.frames "
+            f"(this machine trains slower than the default length assumes); "
+            f"`python train.py resume={out} <same overrides>` finishes them and chooses again",
+            file=sys.stderr,
+        )
     return summary
 
 

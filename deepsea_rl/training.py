@@ -1084,6 +1084,8 @@ class _Trainer:
             if validated and self._last_val_frames != self.counters.frames:
                 self._validate(logger)  # the final actor competes for best.pt too (runs
                 # shorter than one validation interval are not validated at all)
+        if reason == "max_minutes":
+            self._warn_if_short()
         exported = None
         if self.train.export and not interrupted:
             from deepsea_rl.export import export_actor
@@ -1104,6 +1106,23 @@ class _Trainer:
         if logger is not None:
             close_logger(logger)
         return summary
+
+    def _warn_if_short(self) -> None:
+        """Warn when ``train.max_minutes`` ended the run before its frame or episode target."""
+        t, c = self.train, self.counters
+        if t.frames is not None and c.frames < t.frames:
+            done, target, unit = c.frames, t.frames, "frames (train.frames)"
+        elif t.episodes is not None and c.episodes < t.episodes:
+            done, target, unit = c.episodes, t.episodes, "episodes (train.episodes)"
+        else:
+            return
+        warnings.warn(
+            f"stopped at train.max_minutes={t.max_minutes:g} after {done} of {target} {unit}: "
+            "this machine trains slower than the default length assumes. Finish the run with "
+            f"`python train.py resume={self.run_dir} <same overrides>`, or set "
+            "train.max_minutes=null (or higher) for full-length runs.",
+            stacklevel=2,
+        )
 
     def _summary_numbers(self, elapsed: float, start: _RunStart) -> dict[str, Any]:
         """best.pt, the counters and the run's rates for ``summary.json``."""

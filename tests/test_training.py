@@ -141,6 +141,14 @@ def test_sigterm_checkpoints_and_stops(tmp_path):
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
 
 
+def test_max_minutes_before_the_frame_target_warns_and_says_how_to_finish(tmp_path):
+    """A run cut by train.max_minutes before train.frames warns with the count and the resume."""
+    with pytest.warns(UserWarning, match=r"train\.max_minutes=0\.02 after \d+ of 10000000 frames"):
+        summary = train(_cfg("train.frames=10000000", "train.max_minutes=0.02"), run_dir=tmp_path)
+    assert summary["stop_reason"] == "max_minutes" and 0 < summary["frames"] < 10_000_000
+    assert not summary["interrupted"]
+
+
 def test_multirun_two_jobs_two_dirs(tmp_path):
     """`train.py -m algo.nstep=1,2` runs two jobs, each writing its own output dir."""
     cmd = [sys.executable, str(ROOT / "train.py"), "-m", "algo.nstep=1,2", *TINY]
