@@ -598,8 +598,7 @@ def train_population(cfg: Any, run_dir: str | Path | None = None) -> dict[str, A
     if short:
         which = ", ".join(f"{m['index']} ({m['frames']} frames)" for m in short)
         print(
-            f"population: member {which} stopped at train.max_minutes before train.frames "
-            f"(this machine trains slower than the default length assumes); "
+            f"population: member {which} stopped at train.max_minutes before train.frames; "
             f"`python train.py resume={out} <same overrides>` finishes them and chooses again",
             file=sys.stderr,
         )

@@ -1118,8 +1118,8 @@ class _Trainer:
             return
         warnings.warn(
             f"stopped at train.max_minutes={t.max_minutes:g} after {done} of {target} {unit}: "
-            "this machine trains slower than the default length assumes. Finish the run with "
-            f"`python train.py resume={self.run_dir} <same overrides>`, or set "
+            "the time cap came first (on a slower machine the default run can end short). "
+            f"Finish it with `python train.py resume={self.run_dir} <same overrides>`, or set "
             "train.max_minutes=null (or higher) for full-length runs.",
             stacklevel=2,
         )
