@@ -1108,11 +1108,15 @@ class _Trainer:
         return summary
 
     def _warn_if_short(self) -> None:
-        """Warn when ``train.max_minutes`` ended the run before its frame or episode target."""
+        """Warn that ``train.max_minutes`` ended the run before its frame or episode target.
+
+        Called only for ``stop_reason == "max_minutes"``, which :meth:`_done` gives only while
+        no set target is reached; a run by minutes alone has no target to warn about.
+        """
         t, c = self.train, self.counters
-        if t.frames is not None and c.frames < t.frames:
+        if t.frames is not None:
             done, target, unit = c.frames, t.frames, "frames (train.frames)"
-        elif t.episodes is not None and c.episodes < t.episodes:
+        elif t.episodes is not None:
             done, target, unit = c.episodes, t.episodes, "episodes (train.episodes)"
         else:
             return
